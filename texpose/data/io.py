@@ -1,0 +1,140 @@
+"""File I/O with clear errors and atomic writes (no half-written file on a crash)."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+
+
+class DataError(ValueError):
+    """Input data is missing or malformed; the message names the file and the problem."""
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path in the same folder; rename it onto ``path`` on success.
+
+    The suffix is kept so writers that dispatch on the extension still work.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path: str | Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def _json_default(o: Any):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> None:
+    """Atomic JSON write (numpy scalars and arrays allowed)."""
+    write_text(path, json.dumps(obj, indent=indent, default=_json_default) + "\n")
+
+
+def read_json(path: str | Path) -> Any:
+    """Read JSON; a missing or malformed file raises :class:`DataError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}") from e
+
+
+def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    """Read an image; colour images come back RGB (OpenCV reads BGR)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: image not found")
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise DataError(f"{path}: unreadable image (corrupt or unsupported format)")
+    if img.ndim == 3 and img.shape[2] == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    elif img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
+    return img
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; grey images are expanded to 3 channels."""
+    img = read_image(path, cv2.IMREAD_COLOR)
+    return img
+
+
+def write_image(path: str | Path, img: np.ndarray, jpeg_quality: int = 95) -> None:
+    """Atomic PNG/JPEG write of an RGB(A) or single-channel image (uint8/uint16)."""
+    path = Path(path)
+    arr = np.asarray(img)
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
+    elif arr.ndim == 3 and arr.shape[2] == 4:
+        arr = cv2.cvtColor(arr, cv2.COLOR_RGBA2BGRA)
+    params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if path.suffix.lower() in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(path.suffix, arr, params)
+    if not ok:
+        raise DataError(f"{path}: cannot encode image of shape {arr.shape} dtype {arr.dtype}")
+    write_bytes(path, buf.tobytes())
+
+
+def read_mask(path: str | Path) -> np.ndarray:
+    """(H, W) bool mask from a PNG (any non-zero pixel is inside)."""
+    m = read_image(path, cv2.IMREAD_UNCHANGED)
+    if m.ndim == 3:
+        m = m[..., 0]
+    return m > 0
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray]) -> None:
+    """Atomic float32 EXR with named channels, each (H, W)."""
+    import OpenEXR
+
+    with atomic_path(path) as tmp:
+        hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        chans = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+        with OpenEXR.File(hdr, chans) as f:
+            f.write(str(tmp))
+
+
+def read_exr(path: str | Path) -> dict[str, np.ndarray]:
+    """Named channels of an EXR file as float32 arrays."""
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: EXR file not found")
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        return {k: np.asarray(c.pixels, dtype=np.float32) for k, c in f.channels().items()}

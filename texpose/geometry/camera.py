@@ -1,0 +1,113 @@
+"""Pinhole cameras (OpenCV convention, pixel centres at integers) and zoom-in crops.
+
+A crop is a square of side ``scale`` pixels centred at ``center`` (continuous
+coordinates), resampled to ``out_size`` x ``out_size``. Its affine map and its
+intrinsics ``K_crop = A @ cam_K`` agree exactly: projecting with ``K_crop`` equals
+projecting with ``cam_K`` and then applying the crop map.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .conventions import split_T
+
+
+def make_K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """3x3 intrinsics."""
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def project(pts_c: np.ndarray, cam_K: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) -> pixel coordinates (N, 2)."""
+    p = np.asarray(pts_c, dtype=np.float64) @ np.asarray(cam_K, dtype=np.float64).T
+    return p[:, :2] / p[:, 2:3]
+
+
+def project_model(pts_m: np.ndarray, T_m2c: np.ndarray, cam_K: np.ndarray) -> np.ndarray:
+    """Model-frame points (N, 3) at pose T_m2c -> pixels (N, 2)."""
+    R, t = split_T(T_m2c)
+    return project(np.asarray(pts_m) @ R.T + t, cam_K)
+
+
+def backproject(depth: np.ndarray, cam_K: np.ndarray) -> np.ndarray:
+    """Depth map (H, W) along z -> camera-frame points (H, W, 3); 0 stays 0."""
+    H, W = depth.shape
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    K = np.asarray(cam_K, dtype=np.float64)
+    x = (u - K[0, 2]) / K[0, 0] * depth
+    y = (v - K[1, 2]) / K[1, 1] * depth
+    return np.stack([x, y, depth], axis=-1)
+
+
+def pixel_rays(cam_K: np.ndarray, height: int, width: int,
+               T_m2c: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rays through every pixel centre, row-major.
+
+    Returns origins (H*W, 3) and directions (H*W, 3) with unit z component
+    (so ray parameter = depth), in the camera frame or, if ``T_m2c`` is given,
+    in the model frame.
+    """
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    K = np.asarray(cam_K, dtype=np.float64)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    o = np.zeros_like(d)
+    if T_m2c is not None:
+        R, t = split_T(T_m2c)
+        o = o + (-R.T @ t)
+        d = d @ R  # R^T d for each row
+    return o, d
+
+
+@dataclass(frozen=True)
+class ZoomCrop:
+    """Square zoom-in crop: centre (u, v) in pixels, side ``scale`` px -> ``out_size`` px."""
+
+    center: tuple[float, float]
+    scale: float
+    out_size: int
+
+    @property
+    def A(self) -> np.ndarray:
+        """3x3 affine map from image pixels to crop pixels (pixel-centre convention)."""
+        k = self.out_size / self.scale
+        x0 = self.center[0] - self.scale / 2.0
+        y0 = self.center[1] - self.scale / 2.0
+        # continuous [x0, x0 + s] -> [-0.5, S - 0.5]
+        return np.array([[k, 0.0, -k * x0 - 0.5], [0.0, k, -k * y0 - 0.5], [0.0, 0.0, 1.0]])
+
+    def K(self, cam_K: np.ndarray) -> np.ndarray:
+        """Intrinsics of the crop."""
+        return self.A @ np.asarray(cam_K, dtype=np.float64)
+
+    def apply_points(self, uv: np.ndarray) -> np.ndarray:
+        """Image pixels (N, 2) -> crop pixels (N, 2)."""
+        A = self.A
+        return np.asarray(uv) @ A[:2, :2].T + A[:2, 2]
+
+    def warp(self, image: np.ndarray, interpolation: int = cv2.INTER_LINEAR,
+             border_value: float | tuple = 0) -> np.ndarray:
+        """Resample an image (H, W[, C]) into the crop (S, S[, C]).
+
+        Use ``cv2.INTER_NEAREST`` for masks and label maps.
+        """
+        S = self.out_size
+        return cv2.warpAffine(image, self.A[:2], (S, S), flags=interpolation,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
+
+
+def crop_from_bbox(bbox_xywh, out_size: int, pad_scale: float = 1.5,
+                   max_scale: float | None = None) -> ZoomCrop:
+    """Square crop around a BOP box [x, y, w, h] (pixels), side = pad_scale * max(w, h).
+
+    The box [x, y, w, h] covers pixel centres x .. x + w - 1, so its continuous
+    centre is x + (w - 1) / 2.
+    """
+    x, y, w, h = [float(a) for a in bbox_xywh]
+    c = (x + (w - 1) / 2.0, y + (h - 1) / 2.0)
+    s = pad_scale * max(w, h, 1.0)
+    if max_scale is not None:
+        s = min(s, max_scale)
+    return ZoomCrop(center=c, scale=s, out_size=int(out_size))

@@ -1,0 +1,143 @@
+"""Exact per-pixel ray casting of posed meshes with embree (trimesh + embreex).
+
+Rays go through pixel centres (OpenCV convention). Casting happens in each
+model's own frame, so the BVH of a mesh is built once and reused for every pose.
+Several objects are z-buffered by comparing their per-pixel depths.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+from .camera import pixel_rays, project_model
+from .conventions import split_T
+from .mesh import Mesh
+
+
+@dataclass
+class GBuffer:
+    """Per-pixel surface attributes of one object (H, W) image.
+
+    hit (H, W) bool; depth (H, W) float64 mm along the camera z (0 where no hit);
+    face (H, W) int64 (-1 where no hit); bary (H, W, 3); xyz_m (H, W, 3) model
+    coordinates in mm; normal_c (H, W, 3) interpolated unit normals in the camera
+    frame; color (H, W, 3) float32 in [0, 1] (vertex colours or texture).
+    """
+
+    hit: np.ndarray
+    depth: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    xyz_m: np.ndarray
+    normal_c: np.ndarray
+    color: np.ndarray
+
+
+class MeshRaycaster:
+    """Embree ray caster for one mesh; reuse it across poses and cameras."""
+
+    def __init__(self, mesh: Mesh):
+        self.mesh = mesh
+        # embree works in float32: cast in the model frame, where coordinates are small.
+        self._tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+        self._isect = RayMeshIntersector(self._tm)
+
+    def first_hits(self, origins: np.ndarray, dirs: np.ndarray):
+        """First hit per ray. Returns (ray index (K,), face (K,), location (K, 3))."""
+        if len(origins) == 0:
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3))
+        tri, ray, loc = self._isect.intersects_id(origins, dirs, multiple_hits=False,
+                                                  return_locations=True)
+        return np.asarray(ray), np.asarray(tri), np.asarray(loc, dtype=np.float64)
+
+    def pixel_window(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
+                     margin: int = 2) -> tuple[int, int, int, int] | None:
+        """Pixel box (u0, v0, u1, v1) exclusive that contains the projected model,
+        or None when it is entirely out of view / behind the camera."""
+        R, t = split_T(T_m2c)
+        z = self.mesh.vertices @ R[2] + t[2]
+        if (z <= 1e-6).all():
+            return None
+        if (z <= 1e-6).any():  # straddles the camera plane: test every pixel
+            return 0, 0, width, height
+        uv = project_model(self.mesh.vertices, T_m2c, cam_K)
+        u0 = max(int(np.floor(uv[:, 0].min())) - margin, 0)
+        v0 = max(int(np.floor(uv[:, 1].min())) - margin, 0)
+        u1 = min(int(np.ceil(uv[:, 0].max())) + margin + 1, width)
+        v1 = min(int(np.ceil(uv[:, 1].max())) + margin + 1, height)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return u0, v0, u1, v1
+
+    def render(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
+               with_color: bool = True) -> GBuffer:
+        """G-buffer of the mesh at pose T_m2c (mm) seen by cam_K at (height, width)."""
+        H, W = height, width
+        gb = GBuffer(hit=np.zeros((H, W), bool), depth=np.zeros((H, W)),
+                     face=np.full((H, W), -1, np.int64), bary=np.zeros((H, W, 3)),
+                     xyz_m=np.zeros((H, W, 3)), normal_c=np.zeros((H, W, 3)),
+                     color=np.zeros((H, W, 3), np.float32))
+        win = self.pixel_window(T_m2c, cam_K, H, W)
+        if win is None:
+            return gb
+        u0, v0, u1, v1 = win
+        # rays for the window only: shift the principal point into it
+        K = np.array(cam_K, dtype=np.float64).reshape(3, 3).copy()
+        K[0, 2] -= u0
+        K[1, 2] -= v0
+        h, w = v1 - v0, u1 - u0
+        o, d = pixel_rays(K, h, w, T_m2c)
+        ray, face, loc = self.first_hits(o, d)
+        if len(ray) == 0:
+            return gb
+        R, t = split_T(T_m2c)
+        rr, cc = ray // w + v0, ray % w + u0
+        tris = self.mesh.vertices[self.mesh.faces[face]]
+        bary = trimesh.triangles.points_to_barycentric(tris, loc)
+        gb.hit[rr, cc] = True
+        gb.face[rr, cc] = face
+        gb.bary[rr, cc] = bary
+        gb.xyz_m[rr, cc] = loc
+        gb.depth[rr, cc] = loc @ R[2] + t[2]
+        gb.normal_c[rr, cc] = self.mesh.normals_at(face, bary) @ R.T
+        if with_color:
+            gb.color[rr, cc] = self.mesh.colors_at(face, bary)
+        return gb
+
+
+@dataclass
+class SceneRaycast:
+    """Z-buffered ray cast of several posed objects.
+
+    inst (H, W) int: index into the instance list, -1 for background;
+    depth (H, W) mm of the nearest surface (0 for background);
+    masks (N, H, W) bool: each object's full silhouette (mask/);
+    masks_visib (N, H, W) bool: its visible part (mask_visib/).
+    """
+
+    inst: np.ndarray
+    depth: np.ndarray
+    masks: np.ndarray
+    masks_visib: np.ndarray
+    gbuffers: list[GBuffer]
+
+
+def raycast_scene(casters: list[MeshRaycaster], T_m2c_list: list[np.ndarray], cam_K: np.ndarray,
+                  height: int, width: int, with_color: bool = False) -> SceneRaycast:
+    """Ray cast each object alone, then z-buffer them: one BVH per model."""
+    gbs = [c.render(T, cam_K, height, width, with_color=with_color)
+           for c, T in zip(casters, T_m2c_list)]
+    n = len(gbs)
+    depth_stack = np.full((max(n, 1), height, width), np.inf)
+    for i, gb in enumerate(gbs):
+        depth_stack[i][gb.hit] = gb.depth[gb.hit]
+    nearest = depth_stack.argmin(0)
+    any_hit = np.isfinite(depth_stack).any(0)
+    inst = np.where(any_hit, nearest, -1)
+    masks = np.stack([gb.hit for gb in gbs]) if n else np.zeros((0, height, width), bool)
+    masks_visib = np.stack([inst == i for i in range(n)]) if n else masks.copy()
+    depth = np.where(any_hit, depth_stack.min(0), 0.0)
+    return SceneRaycast(inst=inst, depth=depth, masks=masks, masks_visib=masks_visib, gbuffers=gbs)
