@@ -1,0 +1,79 @@
+"""Reproducibility records: every stage writes its resolved config, seed and the
+library versions next to its outputs (``run_info.json``)."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from .data.io import write_json
+
+_PACKAGES = ("texpose", "numpy", "torch", "bpy", "trimesh", "xatlas", "embreex", "opencv-python-headless",
+             "kornia", "scipy", "OpenEXR")
+
+
+def versions() -> dict[str, str]:
+    """Installed versions of the packages a stage's output depends on."""
+    out = {"python": platform.python_version()}
+    for p in _PACKAGES:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = "not installed"
+    return out
+
+
+def to_jsonable(cfg: Any) -> Any:
+    """Dataclass configs (nested) -> plain dicts."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: to_jsonable(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, dict):
+        return {str(k): to_jsonable(v) for k, v in cfg.items()}
+    if isinstance(cfg, (list, tuple)):
+        return [to_jsonable(v) for v in cfg]
+    if isinstance(cfg, Path):
+        return str(cfg)
+    return cfg
+
+
+def write_run_info(out_dir: str | Path, stage: str, config: Any, seed: int | None,
+                   extra: dict | None = None) -> Path:
+    """Write ``OUT/run_info.json`` (or ``run_info_<stage>.json`` if one exists for another stage)."""
+    out_dir = Path(out_dir)
+    rec = {"stage": stage, "config": to_jsonable(config), "seed": seed, "versions": versions(),
+           "command": sys.argv, "cwd": os.getcwd(), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+           "threads": _threads()}
+    if extra:
+        rec.update(to_jsonable(extra))
+    path = out_dir / f"run_info_{stage}.json"
+    write_json(path, rec)
+    return path
+
+
+def _threads() -> int:
+    try:
+        import torch
+
+        return torch.get_num_threads()
+    except Exception:
+        return os.cpu_count() or 1
+
+
+def set_threads(n: int | None = None) -> int:
+    """Use the cores we have (``n`` or the affinity mask) for torch and OpenCV."""
+    n = n or len(os.sched_getaffinity(0))
+    try:
+        import torch
+
+        torch.set_num_threads(n)
+    except ImportError:
+        pass
+    import cv2
+
+    cv2.setNumThreads(n)
+    return n
