@@ -1,0 +1,37 @@
+"""Shared fixtures: the real LM-O data (read-only, from ../shared) and small generated objects."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
+
+# 2 cores: tests must not oversubscribe them
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+
+@pytest.fixture(scope="session")
+def lmo_root() -> Path:
+    assert (LMO / "camera.json").is_file(), f"LM-O test data missing at {LMO} (expected ../shared/data/lmo)"
+    return LMO
+
+
+@pytest.fixture(scope="session")
+def lmo(lmo_root):
+    from texpose.data import BopDataset
+
+    return BopDataset(lmo_root)
+
+
+@pytest.fixture(scope="session")
+def lmo_scene(lmo):
+    return lmo.scene(2)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)

@@ -1,0 +1,29 @@
+"""`texpose gt-masks`: masks, visible masks and scene_gt_info for a BOP scene."""
+from __future__ import annotations
+
+import argparse
+
+
+def add_gt_masks_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("gt-masks", help="compute mask/, mask_visib/ and scene_gt_info.json by ray casting",
+                       description="Ray cast the models at the GT poses of a BOP scene (z-buffering the "
+                                   "annotated objects) and write mask/, mask_visib/ and scene_gt_info.json.")
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--scene", type=int, required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--out", help="output scene folder (default: the scene folder itself)")
+    p.add_argument("--images", help="image ids ('3,8' or a file); default: all")
+    p.set_defaults(func=run_gt_masks)
+
+
+def run_gt_masks(args) -> int:
+    from ..eval.cli import parse_id_list
+    from .bop import BopDataset
+    from .gt_masks import compute_scene_masks
+
+    ds = BopDataset(args.dataset)
+    scene = ds.scene(args.scene, args.split)
+    infos = compute_scene_masks(ds, scene, args.out, im_ids=parse_id_list(args.images))
+    print(f"wrote masks of {sum(len(v) for v in infos.values())} instances in {len(infos)} images "
+          f"to {args.out or scene.path}")
+    return 0

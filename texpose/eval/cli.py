@@ -1,0 +1,113 @@
+"""`texpose eval` and `texpose overlay`."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from ..data.bop import BopDataset
+from ..data.io import DataError, write_image, write_json
+
+
+def parse_id_list(text: str | None) -> list[int] | None:
+    """'3,8,17' or a file with ids (commas/whitespace/newlines) -> [3, 8, 17]."""
+    if text is None:
+        return None
+    p = Path(text)
+    if p.is_file():
+        text = p.read_text()
+    try:
+        return [int(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise DataError(f"{text!r}: expected comma-separated integer ids or a file of them") from None
+
+
+def add_eval_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="ADD(-S), proj-2D, 5cm5deg and AUC of a BOP results CSV",
+                       description="Evaluate pose estimates against a BOP dataset's ground truth. "
+                                   "Missing estimates count as failures.")
+    p.add_argument("--dataset", required=True, help="BOP dataset root (models/, models_eval/, SPLIT/SCENE/)")
+    p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
+    p.add_argument("--split", default="test")
+    p.add_argument("--scene", type=int, action="append", help="scene id (repeatable); default: those in the CSV")
+    p.add_argument("--images", help="image ids to evaluate: '3,8,17' or a file; default: all with GT")
+    p.add_argument("--obj-ids", help="objects to evaluate; default: those in the CSV")
+    p.add_argument("--symmetric", help="ids of symmetric objects (ADD-S), e.g. 10,11; default: models_info symmetries")
+    p.add_argument("--out", help="write metrics JSON here")
+    p.add_argument("--curves", help="write a PNG of the ADD(-S) recall curves here")
+    p.set_defaults(func=run_eval)
+
+    o = sub.add_parser("overlay", help="PNG overlays of estimated (red) and GT (green) model outlines")
+    o.add_argument("--dataset", required=True)
+    o.add_argument("--results", required=True, help="BOP results CSV")
+    o.add_argument("--split", default="test")
+    o.add_argument("--scene", type=int, required=True)
+    o.add_argument("--images", help="image ids ('3,8' or a file); default: the first 6 in the CSV")
+    o.add_argument("--obj-ids", help="objects to draw; default: all in the CSV")
+    o.add_argument("--out", required=True, help="output folder (one PNG per image plus overlay_grid.png)")
+    o.add_argument("--no-gt", action="store_true", help="draw only the estimates")
+    o.set_defaults(func=run_overlay)
+
+
+def run_eval(args) -> int:
+    from ..data.results import read_results
+    from .evaluate import EvalConfig, evaluate
+
+    ds = BopDataset(args.dataset)
+    ests = read_results(args.results)
+    cfg = EvalConfig(split=args.split, scene_ids=args.scene, im_ids=parse_id_list(args.images),
+                     obj_ids=parse_id_list(args.obj_ids), symmetric=parse_id_list(args.symmetric))
+    rep = evaluate(ds, ests, cfg)
+    print(rep.table())
+    if args.out:
+        from ..runinfo import to_jsonable, versions
+
+        write_json(args.out, {**rep.to_json(), "config": to_jsonable(cfg), "results": str(args.results),
+                              "dataset": str(args.dataset), "versions": versions()})
+        print(f"wrote {args.out}")
+    if args.curves:
+        from .plots import plot_recall_curves
+
+        plot_recall_curves({f"obj {k}": v for k, v in rep.curves.items()}, args.curves)
+        print(f"wrote {args.curves}")
+    return 0
+
+
+def run_overlay(args) -> int:
+    from ..data.results import read_results
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+    from .overlay import GREEN, RED, pose_overlay, tile
+
+    ds = BopDataset(args.dataset)
+    scene = ds.scene(args.scene, args.split)
+    ests = [e for e in read_results(args.results) if e.scene_id == args.scene]
+    objs = parse_id_list(args.obj_ids)
+    if objs is not None:
+        ests = [e for e in ests if e.obj_id in objs]
+    ims = parse_id_list(args.images) or sorted({e.im_id for e in ests})[:6]
+    if not ims:
+        raise DataError(f"{args.results}: no estimates for scene {args.scene}")
+    casters: dict[int, MeshRaycaster] = {}
+
+    def caster(oid):
+        if oid not in casters:
+            casters[oid] = MeshRaycaster(load_mesh(ds.model_path(oid)))
+        return casters[oid]
+
+    out = Path(args.out)
+    tiles = []
+    for im in ims:
+        items = []
+        mine = [e for e in ests if e.im_id == im]
+        if not args.no_gt:
+            items += [(caster(g.obj_id), g.T_m2c, GREEN) for g in scene.gt.get(im, [])
+                      if any(e.obj_id == g.obj_id for e in mine) or not mine]
+        items += [(caster(e.obj_id), e.T_m2c, RED) for e in mine]
+        img = pose_overlay(scene.rgb(im), scene.camera(im).cam_K, items)
+        write_image(out / f"{im:06d}.png", img)
+        tiles.append(img)
+    write_image(out / "overlay_grid.png", tile(tiles, cols=min(3, len(tiles))))
+    print(f"wrote {len(tiles)} overlays to {out}")
+    return 0
