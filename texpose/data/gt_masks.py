@@ -34,11 +34,14 @@ def amodal_bbox(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray,
     K = np.array(cam_K, dtype=np.float64).reshape(3, 3).copy()
     K[0, 2] += width
     K[1, 2] += height
-    gb = caster.render(T_m2c, K, 3 * height, 3 * width, with_color=False)
+    res = caster.render_window(T_m2c, K, 3 * height, 3 * width, with_color=False)
+    if res is None:
+        return [-1, -1, -1, -1]
+    (u0, v0, _, _), gb = res
     x, y, w, h = bbox_from_mask(gb.hit)
     if x < 0:
         return [-1, -1, -1, -1]
-    return [x - width, y - height, w, h]
+    return [x + u0 - width, y + v0 - height, w, h]
 
 
 @dataclass
@@ -61,7 +64,7 @@ def compute_image_masks(casters: dict[int, MeshRaycaster], obj_ids: list[int], T
             has_depth = depth_mm > 0
             valid = full & has_depth
             # measured surface in front of the model by more than delta: occluded
-            visib = visib & (~has_depth | (sc.gbuffers[i].depth <= depth_mm + delta_mm))
+            visib = visib & (~has_depth | (sc.depth_per_object[i] <= depth_mm + delta_mm))
         n_all, n_valid, n_vis = int(full.sum()), int(valid.sum()), int(visib.sum())
         info = GTInfo(bbox_obj=amodal_bbox(casters[oid], T, cam_K, height, width),
                       bbox_visib=bbox_from_mask(visib), px_count_all=n_all, px_count_valid=n_valid,

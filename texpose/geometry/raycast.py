@@ -72,29 +72,28 @@ class MeshRaycaster:
             return None
         return u0, v0, u1, v1
 
-    def render(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
-               with_color: bool = True) -> GBuffer:
-        """G-buffer of the mesh at pose T_m2c (mm) seen by cam_K at (height, width)."""
-        H, W = height, width
-        gb = GBuffer(hit=np.zeros((H, W), bool), depth=np.zeros((H, W)),
-                     face=np.full((H, W), -1, np.int64), bary=np.zeros((H, W, 3)),
-                     xyz_m=np.zeros((H, W, 3)), normal_c=np.zeros((H, W, 3)),
-                     color=np.zeros((H, W, 3), np.float32))
-        win = self.pixel_window(T_m2c, cam_K, H, W)
+    def render_window(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
+                      with_color: bool = True) -> tuple[tuple[int, int, int, int], GBuffer] | None:
+        """G-buffer of only the pixel window (u0, v0, u1, v1) that the object can cover.
+
+        Returns (window, GBuffer of shape (v1 - v0, u1 - u0)), or None when out of view.
+        """
+        win = self.pixel_window(T_m2c, cam_K, height, width)
         if win is None:
-            return gb
+            return None
         u0, v0, u1, v1 = win
+        h, w = v1 - v0, u1 - u0
+        gb = _empty_gbuffer(h, w)
         # rays for the window only: shift the principal point into it
         K = np.array(cam_K, dtype=np.float64).reshape(3, 3).copy()
         K[0, 2] -= u0
         K[1, 2] -= v0
-        h, w = v1 - v0, u1 - u0
         o, d = pixel_rays(K, h, w, T_m2c)
         ray, face, loc = self.first_hits(o, d)
         if len(ray) == 0:
-            return gb
+            return win, gb
         R, t = split_T(T_m2c)
-        rr, cc = ray // w + v0, ray % w + u0
+        rr, cc = ray // w, ray % w
         tris = self.mesh.vertices[self.mesh.faces[face]]
         bary = trimesh.triangles.points_to_barycentric(tris, loc)
         gb.hit[rr, cc] = True
@@ -105,7 +104,24 @@ class MeshRaycaster:
         gb.normal_c[rr, cc] = self.mesh.normals_at(face, bary) @ R.T
         if with_color:
             gb.color[rr, cc] = self.mesh.colors_at(face, bary)
-        return gb
+        return win, gb
+
+    def render(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
+               with_color: bool = True) -> GBuffer:
+        """G-buffer of the mesh at pose T_m2c (mm) seen by cam_K at (height, width)."""
+        full = _empty_gbuffer(height, width)
+        res = self.render_window(T_m2c, cam_K, height, width, with_color)
+        if res is not None:
+            (u0, v0, u1, v1), gb = res
+            for name in ("hit", "depth", "face", "bary", "xyz_m", "normal_c", "color"):
+                getattr(full, name)[v0:v1, u0:u1] = getattr(gb, name)
+        return full
+
+
+def _empty_gbuffer(h: int, w: int) -> GBuffer:
+    return GBuffer(hit=np.zeros((h, w), bool), depth=np.zeros((h, w)), face=np.full((h, w), -1, np.int64),
+                   bary=np.zeros((h, w, 3)), xyz_m=np.zeros((h, w, 3)), normal_c=np.zeros((h, w, 3)),
+                   color=np.zeros((h, w, 3), np.float32))
 
 
 @dataclass
@@ -115,7 +131,8 @@ class SceneRaycast:
     inst (H, W) int: index into the instance list, -1 for background;
     depth (H, W) mm of the nearest surface (0 for background);
     masks (N, H, W) bool: each object's full silhouette (mask/);
-    masks_visib (N, H, W) bool: its visible part (mask_visib/).
+    masks_visib (N, H, W) bool: its visible part (mask_visib/);
+    depth_per_object (N, H, W) mm: each object's own depth (0 where it misses).
     """
 
     inst: np.ndarray
@@ -123,21 +140,32 @@ class SceneRaycast:
     masks: np.ndarray
     masks_visib: np.ndarray
     gbuffers: list[GBuffer]
+    depth_per_object: np.ndarray | None = None
 
 
 def raycast_scene(casters: list[MeshRaycaster], T_m2c_list: list[np.ndarray], cam_K: np.ndarray,
-                  height: int, width: int, with_color: bool = False) -> SceneRaycast:
-    """Ray cast each object alone, then z-buffer them: one BVH per model."""
-    gbs = [c.render(T, cam_K, height, width, with_color=with_color)
-           for c, T in zip(casters, T_m2c_list)]
-    n = len(gbs)
+                  height: int, width: int, with_color: bool = False,
+                  keep_gbuffers: bool = False) -> SceneRaycast:
+    """Ray cast each object alone (in its window), then z-buffer them: one BVH per model.
+
+    ``gbuffers`` of the result holds full-image G-buffers only with ``keep_gbuffers``.
+    """
+    n = len(casters)
     depth_stack = np.full((max(n, 1), height, width), np.inf)
-    for i, gb in enumerate(gbs):
-        depth_stack[i][gb.hit] = gb.depth[gb.hit]
+    masks = np.zeros((n, height, width), bool)
+    gbs = []
+    for i, (c, T) in enumerate(zip(casters, T_m2c_list)):
+        res = c.render_window(T, cam_K, height, width, with_color=with_color)
+        if res is not None:
+            (u0, v0, u1, v1), gb = res
+            masks[i, v0:v1, u0:u1] = gb.hit
+            depth_stack[i, v0:v1, u0:u1][gb.hit] = gb.depth[gb.hit]
+        if keep_gbuffers:
+            gbs.append(c.render(T, cam_K, height, width, with_color=with_color))
     nearest = depth_stack.argmin(0)
     any_hit = np.isfinite(depth_stack).any(0)
     inst = np.where(any_hit, nearest, -1)
-    masks = np.stack([gb.hit for gb in gbs]) if n else np.zeros((0, height, width), bool)
     masks_visib = np.stack([inst == i for i in range(n)]) if n else masks.copy()
     depth = np.where(any_hit, depth_stack.min(0), 0.0)
-    return SceneRaycast(inst=inst, depth=depth, masks=masks, masks_visib=masks_visib, gbuffers=gbs)
+    return SceneRaycast(inst=inst, depth=depth, masks=masks, masks_visib=masks_visib, gbuffers=gbs,
+                        depth_per_object=np.where(np.isfinite(depth_stack[:n]), depth_stack[:n], 0.0))
