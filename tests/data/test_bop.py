@@ -113,3 +113,16 @@ def test_atomic_write_leaves_nothing_on_crash(tmp_path):
     img = (np.arange(12, dtype=np.uint8).reshape(2, 2, 3))
     write_image(tmp_path / "a.png", img)
     assert np.array_equal(read_rgb(tmp_path / "a.png"), img)
+
+
+def test_depth_png_roundtrip(tmp_path):
+    from texpose.data import BopDataset, SceneCamera, write_depth, write_scene_camera
+
+    sd = tmp_path / "test" / "000001"
+    write_scene_camera(sd / "scene_camera.json", {0: SceneCamera(np.eye(3), depth_scale=0.1)})
+    d = np.array([[0.0, 523.4], [1200.0, 6000.3]])
+    write_depth(sd / "depth" / "000000.png", d, depth_scale=0.1)
+    back = BopDataset(tmp_path).scene(1).depth_mm(0)
+    assert np.abs(back - d).max() <= 0.05 + 1e-9
+    with pytest.raises(DataError, match="does not fit uint16"):
+        write_depth(tmp_path / "x.png", np.array([[70000.0]]), 1.0)

@@ -138,3 +138,15 @@ def read_exr(path: str | Path) -> dict[str, np.ndarray]:
         raise DataError(f"{path}: EXR file not found")
     with OpenEXR.File(str(path), separate_channels=True) as f:
         return {k: np.asarray(c.pixels, dtype=np.float32) for k, c in f.channels().items()}
+
+
+def write_depth(path: str | Path, depth_mm: np.ndarray, depth_scale: float = 1.0) -> None:
+    """BOP depth PNG: uint16 value = depth_mm / depth_scale (0 = no depth).
+
+    Raises if the range does not fit uint16 at this scale (pick a larger depth_scale).
+    """
+    d = np.asarray(depth_mm, dtype=np.float64) / depth_scale
+    if np.nanmax(d, initial=0) > 65535:
+        raise DataError(f"{path}: depth up to {np.nanmax(d) * depth_scale:.0f} mm does not fit uint16 "
+                        f"with depth_scale {depth_scale}")
+    write_image(path, np.round(np.nan_to_num(d)).astype(np.uint16))
