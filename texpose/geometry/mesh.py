@@ -22,7 +22,7 @@ class Mesh:
     """A triangle mesh in millimetres with optional appearance.
 
     vertices (V, 3) float64 mm; faces (F, 3) int64; vertex_normals (V, 3);
-    vertex_colors (V, 3) float32 in [0, 1] or None; uv (V, 3-less: V, 2) or None
+    vertex_colors (V, 3) float32 in [0, 1] or None; uv (V, 2) or None
     with texture (Ht, Wt, 3) uint8 (row 0 is v = 1, the OBJ/Blender/BOP convention).
     """
 
