@@ -1,0 +1,149 @@
+"""The embedded demo of ``python scripts/bake_texture.py`` (no arguments).
+
+Offline and self-contained:
+1. make the demo object (:mod:`texpose.demo_object`): a mesh with a known true texture,
+   and its CAD model carrying poor, washed-out colours;
+2. render "real" photos of the *true* object with Blender (Cycles, HDRI light and
+   background, random views);
+3. perturb their poses like a pose estimator would (5 deg, 5 mm lateral, 2 % depth);
+4. learn the texture from the photos at the noisy poses (CAD silhouettes as masks),
+   bake and export it (:func:`texpose.bake.job.run_learn_bake`);
+5. score it on held-out photos at their true poses: the baked atlas against the true
+   texture and against the photos, next to the CAD colours; write a side-by-side PNG
+   (ground truth | CAD | learned) and report.json.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .data.bop import BopDataset, GTPose, write_scene_gt
+from .data.io import write_image, write_json
+from .demo_object import OBJ_ID, write_demo_object
+from .geometry.mesh import load_mesh
+from .geometry.raycast import MeshRaycaster
+from .geometry.rotations import perturb_pose
+from .runinfo import to_jsonable, write_run_info
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DemoConfig:
+    """Sizes chosen so the whole demo runs in under 10 minutes on 2 CPU cores."""
+
+    out: str = "runs/bake_demo"
+    seed: int = 0
+    n_train: int = 24
+    n_test: int = 6
+    image_size: int = 256
+    focal_px: float = 560.0
+    distance_mm: tuple[float, float] = (300.0, 420.0)
+    samples: int = 16
+    rot_deg: float = 5.0
+    lateral_mm: float = 5.0
+    depth_frac: float = 0.02
+    pretrain_iters: int = 600
+    iters: int = 500
+    resolution: int = 512
+    device: str = "cpu"
+    render_device: str = "cpu"
+    bake: dict = field(default_factory=dict)  # extra LearnBakeConfig overrides
+
+
+def render_photos(cfg: DemoConfig, gt_model: Path, out: Path) -> Path:
+    """Blender renders of the true-texture object under the bundled HDRIs (BOP dataset)."""
+    from .render.runner import run_job
+    from .render.spec import (CameraSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RandomViews, RecipeSpec,
+                              RenderSettings)
+
+    S, f = cfg.image_size, cfg.focal_px
+    job = JobSpec(objects=[ObjectSpec(str(gt_model), OBJ_ID, MaterialSpec(kind="vertex", roughness=(0.4, 0.8)))],
+                  out_dir=str(out), num_frames=cfg.n_train + cfg.n_test, seed=cfg.seed, split="test",
+                  pose=PoseSource(kind="random", random=RandomViews(distance_mm=cfg.distance_mm,
+                                                                    elevation_deg=(-20.0, 85.0),
+                                                                    inplane_deg=(-45.0, 45.0))),
+                  camera=CameraSpec(cam_K=[f, 0.0, (S - 1) / 2.0, 0.0, f, (S - 1) / 2.0, 0.0, 0.0, 1.0],
+                                    width=S, height=S),
+                  recipe=RecipeSpec(name="hdri"),
+                  render=RenderSettings(samples=cfg.samples, device=cfg.render_device, coords=False))
+    run_job(job)
+    return out
+
+
+def run_demo(cfg: DemoConfig) -> dict:
+    """Run the demo end to end; returns the report (also written to OUT/report.json)."""
+    from .bake.job import LearnBakeConfig, render_textured, run_learn_bake
+    from .eval.image_metrics import masked_psnr
+    from .texture.renders import image_grid
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_info(out, "demo", cfg, cfg.seed)
+    obj = write_demo_object(out / "object", seed=cfg.seed)
+    photos = out / "photos"
+    t_r = time.perf_counter()
+    render_photos(cfg, obj.gt_path, photos)
+    t_render = time.perf_counter() - t_r
+    # the photos' dataset gets the CAD model (what a user has), never the true texture
+    (photos / "models").mkdir(exist_ok=True)
+    for p in obj.models_dir.iterdir():
+        shutil.copy2(p, photos / "models" / p.name)
+    bop = BopDataset(photos)
+    scene_id = bop.scene_ids("test")[0]
+    scene = bop.scene(scene_id, "test")
+    ims = scene.image_ids
+    train, test = ims[:cfg.n_train], ims[cfg.n_train:]
+    # a pose estimator's error: the learner only ever sees these poses
+    rng = np.random.default_rng(cfg.seed + 1)
+    noisy = {im: [GTPose(g.obj_id, perturb_pose(g.T_m2c, rng, cfg.rot_deg, cfg.lateral_mm, cfg.depth_frac))
+                  for g in scene.gt[im]] for im in train}
+    write_scene_gt(out / "initial_poses.json", noisy)
+
+    lb = LearnBakeConfig(dataset=str(photos), scene_id=scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
+                         poses=str(out / "initial_poses.json"), images=train, resolution=cfg.resolution,
+                         pretrain_iters=cfg.pretrain_iters, iters=cfg.iters, device=cfg.device, seed=cfg.seed,
+                         **cfg.bake)
+    res = run_learn_bake(lb)
+
+    # held-out evaluation at the true poses
+    gt_mesh, cad_mesh = load_mesh(obj.gt_path), load_mesh(obj.cad_path)
+    baked = load_mesh(out / "baked" / f"obj_{OBJ_ID:06d}.obj")
+    casters = {k: MeshRaycaster(m) for k, m in (("gt", gt_mesh), ("cad", cad_mesh), ("baked", baked))}
+    scores = {k: [] for k in ("cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo")}
+    rows = []
+    for im in test:
+        T = scene.gt[im][0].T_m2c
+        K = scene.camera(im).cam_K
+        photo = scene.rgb(im).astype(np.float32) / 255.0
+        H, W = photo.shape[:2]
+        r = {k: render_textured(None, T, K, H, W, c) for k, c in casters.items()}
+        m = r["gt"][1] & r["baked"][1]
+        scores["cad_vs_true_texture"].append(masked_psnr(r["cad"][0], r["gt"][0], m))
+        scores["baked_vs_true_texture"].append(masked_psnr(r["baked"][0], r["gt"][0], m))
+        scores["cad_vs_photo"].append(masked_psnr(r["cad"][0], photo, m))
+        scores["baked_vs_photo"].append(masked_psnr(r["baked"][0], photo, m))
+        if len(rows) < 3:
+            rows.append([photo, r["gt"][0], r["cad"][0], r["baked"][0]])
+    write_image(out / "side_by_side.png", image_grid(rows))
+    report = {
+        "what": "PSNR (dB) inside the object on held-out photos at their true poses: unlit renders of the "
+                "baked atlas and of the CAD colours against the true texture and against the photos",
+        "psnr_db": {k: float(np.mean(v)) for k, v in scores.items()},
+        "psnr_db_per_view": {k: [float(x) for x in v] for k, v in scores.items()},
+        "side_by_side": "side_by_side.png: photo | ground truth | CAD | learned (baked), held-out views",
+        "n_train": len(train), "n_test": len(test),
+        "pose_noise": {"rot_deg": cfg.rot_deg, "lateral_mm": cfg.lateral_mm, "depth_frac": cfg.depth_frac},
+        "seconds": {"render_photos": t_render, "learn_and_bake": res.report["total_seconds"],
+                    "total": time.perf_counter() - t0},
+        "baked_files": res.report["files"], "learn_bake_report": str(out / "baked" / "report.json"),
+        "config": to_jsonable(cfg),
+    }
+    write_json(out / "report.json", report)
+    return report
