@@ -1,0 +1,93 @@
+"""scripts/bake_texture.py end to end at tiny sizes: the demo pipeline (Blender photos ->
+noisy poses -> texture learning -> bake -> export -> held-out scores) and the dataset mode
+on real LM-O images, plus its clear errors on bad input."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from texpose.data import GTPose, write_scene_gt
+from texpose.geometry import load_mesh
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "scripts" / "bake_texture.py"
+
+
+def test_demo_pipeline_tiny(tmp_path):
+    from texpose.demo import DemoConfig, run_demo
+
+    cfg = DemoConfig(out=str(tmp_path / "demo"), n_train=6, n_test=2, image_size=128, focal_px=280.0,
+                     pretrain_iters=40, iters=30, resolution=256, samples=4)
+    rep = run_demo(cfg)
+    out = Path(cfg.out)
+    for f in ("side_by_side.png", "report.json", "initial_poses.json", "run_info_demo.json",
+              "baked/obj_000001.obj", "baked/obj_000001.mtl", "baked/obj_000001.png", "baked/obj_000001.glb",
+              "baked/obj_000001.ply", "baked/obj_000001_vc.ply", "baked/models_info.json", "baked/report.json"):
+        assert (out / f).is_file(), f
+    assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo"}
+    assert all(np.isfinite(v) for v in rep["psnr_db"].values())
+    # the learner saw noisy poses only: initial poses differ from the rendered truth
+    init = json.loads((out / "initial_poses.json").read_text())
+    gt = json.loads(next((out / "photos" / "test").glob("*/scene_gt.json")).read_text())
+    k = next(iter(init))
+    assert not np.allclose(init[k][0]["cam_t_m2c"], gt[k][0]["cam_t_m2c"])
+    # the baked BOP PLY is a drop-in textured model in mm
+    m = load_mesh(out / "baked" / "obj_000001.ply")
+    assert m.uv is not None and m.texture is not None and m.texture.shape[:2] == (256, 256)
+
+
+def _run(*args, timeout=600):
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_dataset_mode_errors(lmo_root, tmp_path):
+    p = _run("--dataset", str(lmo_root), "--scene-id", "2", "--obj-id", "9", "--images", "3,999999",
+             "--out", str(tmp_path / "a"))
+    assert p.returncode == 1 and "no pose of object 9 for images [999999]" in p.stderr, p.stderr
+    # poses of another object only
+    poses = tmp_path / "poses.json"
+    write_scene_gt(poses, {3: [GTPose(5, np.eye(4))]})
+    p = _run("--dataset", str(lmo_root), "--scene-id", "2", "--obj-id", "9", "--poses", str(poses),
+             "--out", str(tmp_path / "b"))
+    assert p.returncode == 1 and "no pose of object 9" in p.stderr, p.stderr
+    # the object out of view in every image
+    T = np.eye(4)
+    T[:3, 3] = [0, 0, -1000]
+    write_scene_gt(poses, {3: [GTPose(9, T)], 8: [GTPose(9, T)]})
+    p = _run("--dataset", str(lmo_root), "--scene-id", "2", "--obj-id", "9", "--poses", str(poses),
+             "--out", str(tmp_path / "c"))
+    assert p.returncode == 1 and "out of view in every image" in p.stderr, p.stderr
+    # empty masks
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    import cv2
+
+    cv2.imwrite(str(masks / "000003.png"), np.zeros((480, 640), np.uint8))
+    p = _run("--dataset", str(lmo_root), "--scene-id", "2", "--obj-id", "9", "--images", "3", "--masks", str(masks),
+             "--out", str(tmp_path / "d"))
+    assert p.returncode == 1 and "every mask of object 9 is empty" in p.stderr, p.stderr
+    p = _run("--help")
+    assert p.returncode == 0 and "--poses" in p.stdout and "--resolution" in p.stdout
+
+
+def test_dataset_mode_lmo_tiny(lmo_root, lmo_scene, tmp_path):
+    """Learn the duck from 4 real LM-O photos at perturbed poses (few iterations) and bake it."""
+    from texpose.geometry import perturb_pose
+
+    rng = np.random.default_rng(0)
+    ims = lmo_scene.image_ids[:4]
+    poses = {im: [GTPose(9, perturb_pose(g.T_m2c, rng, 5, 5, 0.02)) for g in lmo_scene.gt[im] if g.obj_id == 9]
+             for im in ims}
+    write_scene_gt(tmp_path / "poses.json", poses)
+    out = tmp_path / "out"
+    p = _run("--dataset", str(lmo_root), "--scene-id", "2", "--obj-id", "9", "--poses", str(tmp_path / "poses.json"),
+             "--out", str(out), "--pretrain-iters", "30", "--iters", "20", "--resolution", "256", "--threads", "2")
+    assert p.returncode == 0, p.stderr[-3000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["n_views"] == 4 and rep["atlas_resolution"] == 256
+    for ext in ("obj", "mtl", "png", "glb", "ply"):
+        assert (out / f"obj_000009.{ext}").is_file()
+    assert (out / "preview_real_cad_field_baked.png").is_file()
