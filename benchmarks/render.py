@@ -1,0 +1,142 @@
+"""Render benchmark: labelled frames per second, ours against a BlenderProc-style
+configuration of the same scenes, measured in the same run (ratios are what
+count on a shared machine), plus label accuracy against ray casting.
+
+Scenes (LM-O models from ../shared/data/lmo, HDRI world from the bpy wheel):
+  crop128: one model (duck) at random views, a 128x128 zoomed crop per frame;
+  scene640: the 8 LM-O models at the ground-truth poses of real images, 640x480.
+Configurations:
+  ours: labels from the same render (pixel-centre samples), 8 spp with
+        adaptive sampling (0.05), no OIDN (its set-up costs ~0.5 s per frame
+        here), persistent scene updated in place, light tree off, 3 bounces;
+  blenderproc: 50 spp, adaptive threshold 0.01, OIDN, 3 bounces, 1.5 px
+        filter, plus a separate label render (as BlenderProc's BOP recipe).
+Each configuration runs as one worker process with all cores; "ours x2" also
+runs 2 single-thread shards in parallel (how texpose renders by default).
+Throughput = frames / summed per-frame time (process start-up, ~5 s, excluded
+and printed separately).
+
+    python benchmarks/render.py [--crops 12] [--scenes 4] [--repeats 2] [--out DIR] [--device cpu]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from texpose.geometry.mesh import load_mesh  # noqa: E402
+from texpose.geometry.raycast import MeshRaycaster  # noqa: E402
+from texpose.render.accuracy import chunk_accuracy  # noqa: E402
+from texpose.render.runner import run_job  # noqa: E402
+from texpose.render.spec import job_from_dict  # noqa: E402
+
+LMO = REPO / ".." / "shared" / "data" / "lmo"
+OURS = {"samples": 8, "adaptive_threshold": 0.05, "denoise": "none", "max_bounces": 3}
+BPROC = {"samples": 50, "adaptive_threshold": 0.01, "denoise": "oidn", "max_bounces": 3,
+         "label_render": "separate", "filter_width": 1.5}
+
+
+def scene_jobs(out: Path, n_crops: int, n_scenes: int) -> dict[str, dict]:
+    sc = (LMO / "test" / "000002").resolve()
+    models = sorted((LMO / "models").resolve().glob("obj_*.ply"))
+    gt = json.loads((sc / "scene_gt.json").read_text())
+    ids = sorted(int(k) for k in gt)[: n_scenes]
+    return {
+        "crop128": {"objects": [{"path": str(LMO.resolve() / "models" / "obj_000009.ply"), "obj_id": 9}],
+                    "num_frames": n_crops, "seed": 1, "crop": {"enabled": True, "size": 128},
+                    "pose": {"random": {"distance_mm": [400.0, 1000.0]}}, "recipe": {"name": "hdri"}},
+        "scene640": {"objects": [{"path": str(p), "obj_id": int(p.stem[4:])} for p in models],
+                     "pose": {"kind": "list", "scene_gt": str(sc / "scene_gt.json"),
+                              "scene_camera": str(sc / "scene_camera.json"), "im_ids": ids},
+                     "camera": {"width": 640, "height": 480}, "recipe": {"name": "hdri"}},
+    }
+
+
+def run(name: str, base: dict, render: dict, out: Path, shards: int, threads: int, device: str) -> dict:
+    d = json.loads(json.dumps(base))
+    d["out_dir"] = str(out / name)
+    d["shards"] = d["workers"] = shards
+    d["render"] = {**render, "threads": threads, "device": device}
+    job = job_from_dict(d).validate()
+    t0 = time.perf_counter()
+    run_job(job, threads=threads, progress=False)
+    wall = time.perf_counter() - t0
+    frames, setup = [], []
+    for p in sorted((out / name / "logs").glob("*.timing.json")):
+        t = json.loads(p.read_text())
+        frames.append(t["frames"])
+        setup.append(t["setup_s"])
+    # steady state: skip each process's first frame (kernel loading), sum the shards' rates
+    steady = [f[1:] if len(f) > 1 else f for f in frames if f]  # a 1-frame shard keeps its frame
+    rate = sum(len(f) / sum(x["total_s"] for x in f) for f in steady)
+    allf = [x for f in steady for x in f]
+    keys = ("render_s", "blender_io_s", "labels_s", "write_s")
+    breakdown = {k: float(np.mean([x[k] for x in allf])) for k in keys}
+    return {"name": name, "fps": rate, "wall_s": wall, "setup_s": float(np.mean(setup)),
+            "first_frame_s": float(np.mean([f[0]["total_s"] for f in frames])), **breakdown}
+
+
+def accuracy(out: Path, name: str, casters) -> dict:
+    chunks = sorted((out / name / "train_pbr").iterdir())
+    accs = [chunk_accuracy(c, casters) for c in chunks]
+    return {"iou_min": min(a.iou_min for a in accs), "centroid_px_max": max(a.centroid_px_max for a in accs),
+            "depth_mm_median": float(np.median([a.depth_mm_median for a in accs])),
+            "reproj_px_max": max(a.reproj_px_max for a in accs)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--crops", type=int, default=12, help="frames per crop run")
+    ap.add_argument("--scenes", type=int, default=4, help="frames per 640x480 run")
+    ap.add_argument("--repeats", type=int, default=2, help="interleaved repetitions (best counts)")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--device", default="cpu", choices=("cpu", "cuda", "optix"))
+    a = ap.parse_args()
+    out = Path(a.out or tempfile.mkdtemp(prefix="texpose_bench_render_"))
+    cores = len(os.sched_getaffinity(0))
+    jobs = scene_jobs(out, a.crops, a.scenes)
+    casters = {int(p.stem[4:]): MeshRaycaster(load_mesh(p)) for p in sorted((LMO / "models").glob("obj_*.ply"))}
+    print(f"render benchmark: {cores} cores, device {a.device}, outputs in {out}")
+    rows = {}
+    configs = [("ours", OURS, 1, cores), ("blenderproc", BPROC, 1, cores)]
+    if cores >= 2:
+        configs.append(("ours x2", OURS, 2, max(1, cores // 2)))
+    for scene, base in jobs.items():
+        # configurations interleaved, `repeats` times; the best run of each counts (least disturbed
+        # by other load on a shared machine)
+        for rep in range(a.repeats):
+            for cfg, render, shards, threads in configs:
+                name = f"{scene}_{cfg.replace(' ', '')}_{rep}"
+                r = run(name, base, render, out, shards, threads, a.device)
+                r.update(accuracy(out, name, casters))
+                print(f"  {scene:9s} {cfg:12s} run {rep}: {r['fps']:7.3f} frames/s  ({1 / r['fps']:.3f} s/frame: "
+                      f"render {r['render_s']:.3f}, EXR read {r['blender_io_s']:.3f}, labels {r['labels_s']:.3f}, "
+                      f"write {r['write_s']:.3f}; start-up {r['setup_s']:.1f} s + first frame "
+                      f"{r['first_frame_s']:.1f} s)  IoU min {r['iou_min']:.4f}, centroid max "
+                      f"{r['centroid_px_max']:.3f} px, depth median {r['depth_mm_median']:.3f} mm, reproj max "
+                      f"{r['reproj_px_max']:.3f} px", flush=True)
+                if (scene, cfg) not in rows or r["fps"] > rows[(scene, cfg)]["fps"]:
+                    rows[(scene, cfg)] = r
+    print("best runs and ratios (ours / blenderproc-style, same scene, same run):")
+    for scene in jobs:
+        b = rows[(scene, "blenderproc")]["fps"]
+        for cfg in ("ours", "ours x2"):
+            if (scene, cfg) in rows:
+                r = rows[(scene, cfg)]
+                print(f"  {scene:9s} {cfg:8s} {r['fps']:7.3f} frames/s ({1 / r['fps']:.3f} s per labelled frame) vs "
+                      f"{b:7.3f} ({1 / b:.3f} s): {r['fps'] / b:6.2f}x")
+    (out / "render_benchmark.json").write_text(json.dumps({f"{k[0]}/{k[1]}": v for k, v in rows.items()}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

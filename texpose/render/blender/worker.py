@@ -1,0 +1,115 @@
+"""One shard of a render job, in its own process (a Blender crash or memory
+growth cannot take the job down):
+
+    python -m texpose.render.blender.worker JOB.json SHARD [--threads N]
+
+Renders the shard's frames that are not done yet into ``OUT/SPLIT/{SHARD:06d}``
+and merges the chunk's BOP JSON files at the end. Prints ``BEGIN frame F im I``
+before and ``DONE frame F ...`` after each frame (the parent reads these from
+the log to name the frame of a crash).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+
+def max_instances(planner) -> dict[int, int]:
+    """Objects of each model a frame may need (for the scene's object pool)."""
+    job = planner.job
+    if job.pose.kind == "random":
+        return {i: job.pose.random.objects_per_frame for i in range(len(job.objects))}
+    out: dict[int, int] = {}
+    for im in planner.source_ids:
+        c = Counter(planner.index_of[g.obj_id] for g in planner.source_gt[im] if g.obj_id in planner.index_of)
+        for i, n in c.items():
+            out[i] = max(out.get(i, 0), n)
+    return out
+
+
+def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> int:
+    """Render one shard; returns the number of frames rendered now."""
+    from ...geometry.raycast import MeshRaycaster
+    from ..labels import compute_labels
+    from ..plan import Planner, mesh_cache_dir
+    from ..shards import chunk_dir, shard_frames
+    from ..spec import load_job
+    from ..writer import ChunkWriter
+    from .scene import BlenderScene
+
+    t_start = time.perf_counter()
+    job = load_job(job_path)
+    planner = Planner(job, mesh_cache=mesh_cache_dir(job))
+    if planner.skipped_obj_ids:
+        print(f"note: no model for obj_ids {planner.skipped_obj_ids}: their instances are not rendered", flush=True)
+    frames = shard_frames(planner.num_frames, job.shards, shard)
+    writer = ChunkWriter(chunk_dir(job, shard), job.render)
+    todo = []
+    for f in frames:
+        plan = planner.frame(f)
+        if not writer.is_done(plan.im_id):
+            todo.append(plan)
+    print(f"shard {shard}: {len(frames)} frames, {len(frames) - len(todo)} already done", flush=True)
+    timing = {"shard": shard, "frames": [], "setup_s": 0.0}
+    if todo:
+        scene = BlenderScene(job, planner.meshes, max_instances(planner), threads=threads)
+        casters = {i: MeshRaycaster(m) for i, m in planner.meshes.items()}
+        timing["setup_s"] = time.perf_counter() - t_start
+        separate = job.render.label_render == "separate"
+        crash_at = os.environ.get("TEXPOSE_RENDER_CRASH_AT")  # test hook: simulate a Blender crash
+        for plan in todo:
+            print(f"BEGIN frame {plan.frame} im {plan.im_id}", flush=True)
+            if crash_at is not None and int(crash_at) == plan.frame:
+                os.abort()
+            t0 = time.perf_counter()
+            passes, t_render = scene.render(plan)
+            if separate:  # the BlenderProc way: a second, label-only render
+                label_passes, t2 = scene.render_labels(plan)
+                passes.index, passes.depth_mm, passes.normal_w = (label_passes.index, label_passes.depth_mm,
+                                                                  label_passes.normal_w)
+                t_render += t2
+            t1 = time.perf_counter()
+            lab = compute_labels(passes, plan, planner.meshes, casters, job.render.supersample)
+            t2_ = time.perf_counter()
+            writer.write_frame(plan, lab, render_s=t_render)
+            t3 = time.perf_counter()
+            rec = {"frame": plan.frame, "total_s": t3 - t0, "render_s": t_render, "blender_io_s": t1 - t0 - t_render,
+                   "labels_s": t2_ - t1, "write_s": t3 - t2_}
+            timing["frames"].append(rec)
+            print("DONE " + json.dumps(rec), flush=True)
+        scene.close()
+    n = writer.finalize()
+    timing["total_s"] = time.perf_counter() - t_start
+    from ...data.io import write_json
+
+    write_json(Path(job.out_path) / "logs" / f"shard_{shard:06d}.timing.json", timing)
+    print(f"shard {shard}: finished, {n} frames complete in the chunk", flush=True)
+    return len(todo)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("job")
+    ap.add_argument("shard", type=int)
+    ap.add_argument("--threads", type=int, default=None)
+    a = ap.parse_args(argv)
+    try:
+        run_shard(a.job, a.shard, a.threads)
+    except Exception as e:  # the parent reports it with the log path
+        traceback.print_exc()
+        print(f"FAILED shard {a.shard}: {type(e).__name__}: {e}", flush=True)
+        return 3
+    return 0
+
+
+if __name__ == "__main__":
+    np.seterr(invalid="ignore")
+    sys.exit(main())

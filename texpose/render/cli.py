@@ -1,0 +1,128 @@
+"""``texpose render``: render a job file, or re-render given poses with models.
+
+    texpose render JOB.json|yaml [--shards N --workers N --device cuda]
+    texpose render --models DIR --poses scene_gt.json --cameras scene_camera.json \
+                   --out DIR [--recipe black] [--width 640 --height 480]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..data.bop import read_camera, read_scene_gt
+from ..data.io import DataError
+from .spec import (CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings, load_job)
+
+
+def add_render_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("render", help="render a BOP dataset with Blender (Cycles)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("job", nargs="?", help="job file (JSON or YAML)")
+    p.add_argument("--models", help="folder of BOP models obj_NNNNNN.ply (re-render mode)")
+    p.add_argument("--poses", help="scene_gt.json of the poses to render (re-render mode)")
+    p.add_argument("--cameras", help="scene_camera.json with each image's cam_K (re-render mode)")
+    p.add_argument("--out", help="output folder (overrides the job's out_dir)")
+    p.add_argument("--recipe", default=None, help="scene recipe: black, plain, hdri, images, room")
+    p.add_argument("--images", default=None, help="background image folder (recipe images)")
+    p.add_argument("--camera-json", default=None, help="BOP camera.json for width/height (re-render mode)")
+    p.add_argument("--width", type=int, default=None)
+    p.add_argument("--height", type=int, default=None)
+    p.add_argument("--samples", type=int, default=None)
+    p.add_argument("--shards", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="Blender threads per worker")
+    p.add_argument("--device", choices=("cpu", "cuda", "optix"), default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--split", default=None, help="split folder name (default train_pbr; re-render: test)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--contact-sheet", action="store_true", help="also write OUT/contact_sheet.png")
+    p.set_defaults(func=run_render)
+    return p
+
+
+def job_from_args(a: argparse.Namespace) -> JobSpec:
+    """The job described by the command line (a job file plus overrides, or re-render flags)."""
+    if a.job:
+        job = load_job(a.job, validate=False)
+        if a.out:
+            job.out_dir = str(Path(a.out).resolve())
+    else:
+        missing = [f for f in ("models", "poses", "cameras", "out") if getattr(a, f) is None]
+        if missing:
+            raise DataError("texpose render: give a JOB file, or all of --models --poses --cameras --out "
+                            f"(missing: {', '.join('--' + m for m in missing)})")
+        models = Path(a.models)
+        gt = read_scene_gt(a.poses)
+        ids = sorted({g.obj_id for v in gt.values() for g in v})
+        objs = []
+        for oid in ids:
+            pth = models / f"obj_{oid:06d}.ply"
+            if pth.is_file():
+                objs.append(ObjectSpec(path=str(pth.resolve()), obj_id=oid))
+        if not objs:
+            raise DataError(f"{models}: none of the objects {ids} of {a.poses} has a model obj_NNNNNN.ply")
+        W, H = 640, 480
+        cam_json = a.camera_json
+        if cam_json is None:  # BOP layout: DATASET/camera.json next to DATASET/SPLIT/SCENE/scene_camera.json
+            cands = [Path(a.cameras).resolve().parent / "camera.json"]
+            cands += [q / "camera.json" for q in Path(a.cameras).resolve().parents[1:3]]
+            cam_json = next((str(c) for c in cands if c.is_file()), None)
+        if cam_json:
+            ci = read_camera(cam_json)
+            W, H = ci.width, ci.height
+        job = JobSpec(objects=objs, out_dir=str(Path(a.out).resolve()),
+                      pose=PoseSource(kind="list", scene_gt=str(Path(a.poses).resolve()),
+                                      scene_camera=str(Path(a.cameras).resolve())),
+                      camera=CameraSpec(width=a.width or W, height=a.height or H),
+                      recipe=RecipeSpec(name=a.recipe or "black"), render=RenderSettings(),
+                      split=a.split or "test")
+    if a.recipe and a.job:
+        job.recipe.name = a.recipe
+    if a.images:
+        job.recipe.images = str(Path(a.images).resolve())
+    for k_arg, obj, attr in (("samples", job.render, "samples"), ("shards", job, "shards"),
+                             ("workers", job, "workers"), ("device", job.render, "device"),
+                             ("seed", job, "seed"), ("split", job, "split"), ("width", job.camera, "width"),
+                             ("height", job.camera, "height")):
+        v = getattr(a, k_arg)
+        if v is not None:
+            setattr(obj, attr, v)
+    return job.validate()
+
+
+def run_render(args: argparse.Namespace) -> int:
+    import sys
+
+    from .runner import RenderError, run_job
+
+    job = job_from_args(args)
+    try:
+        out = run_job(job, threads=args.threads, progress=not args.no_progress)
+    except RenderError as e:
+        print(f"texpose render: error: {e}", file=sys.stderr)
+        return 1
+    if args.contact_sheet:
+        from .contact_sheet import contact_sheet
+
+        contact_sheet(out, out / "contact_sheet.png")
+    print(f"rendered into {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m texpose.render.cli render ...``)."""
+    ap = argparse.ArgumentParser(prog="texpose")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    add_render_parser(sub)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except DataError as e:
+        import sys
+
+        print(f"texpose render: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

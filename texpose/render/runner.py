@@ -1,0 +1,136 @@
+"""Run a render job: one subprocess per shard (``texpose.render.blender.worker``),
+``workers`` of them at a time, with a progress bar (images/s, ETA) read from
+the done markers. A failed shard raises :class:`RenderError` naming the shard,
+the frame it was rendering and its log file. Re-running a killed job resumes:
+done frames are skipped. No bpy in this process.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ..data.bop import CameraInfo, write_camera
+from ..data.io import write_json
+from ..runinfo import write_run_info
+from .shards import chunk_dir, shard_frames
+from .spec import JobSpec, save_job
+
+
+class RenderError(RuntimeError):
+    """A shard's Blender process failed."""
+
+
+def _count_done(job: JobSpec) -> int:
+    root = Path(job.out_path) / job.split
+    return sum(1 for _ in root.glob("*/.done/*.json")) if root.is_dir() else 0
+
+
+def _last_frame(log: Path) -> str:
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return "?"
+    for line in reversed(lines):
+        m = re.match(r"BEGIN frame (\d+) im (\d+)", line)
+        if m:
+            return f"frame {m.group(1)} (image id {m.group(2)})"
+    return "set-up (before the first frame)"
+
+
+def _tail(log: Path, n: int = 15) -> str:
+    try:
+        lines = [l for l in log.read_text(errors="replace").splitlines() if not l.startswith("Fra:")]
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def prepare(job: JobSpec) -> Path:
+    """Validate the job, write OUT/job.json, camera.json and run_info; returns job.json."""
+    job.validate()
+    out = Path(job.out_path)
+    out.mkdir(parents=True, exist_ok=True)
+    job_path = out / "job.json"
+    save_job(job, job_path)
+    c = job.camera
+    if job.crop.enabled:  # crops have per-image intrinsics (scene_camera.json); record the size
+        write_json(out / "camera.json", {"width": job.crop.size, "height": job.crop.size,
+                                         "depth_scale": job.render.depth_scale,
+                                         "note": "zoomed crops: cam_K per image in scene_camera.json"})
+    else:
+        K = c.K
+        write_camera(out / "camera.json", CameraInfo(c.width, c.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2],
+                                                     job.render.depth_scale))
+    write_run_info(out, "render", job, job.seed)
+    return job_path
+
+
+def run_job(job: JobSpec, workers: int | None = None, threads: int | None = None,
+            progress: bool = True, python: str | None = None, num_frames: int | None = None) -> Path:
+    """Render all shards of ``job``; returns the output folder.
+
+    workers: shards rendered at once (default job.workers); threads: Blender
+    threads per shard (default: cores / workers). num_frames: total frames (for
+    the progress bar; computed by the planner when None).
+    """
+    from tqdm import tqdm
+
+    job_path = prepare(job)
+    out = Path(job.out_path)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    workers = max(1, min(workers or job.workers, job.shards))
+    cores = len(os.sched_getaffinity(0))
+    threads = threads or job.render.threads or max(1, cores // workers)
+    from .meshcache import load_mesh_cached
+    from .plan import count_frames, mesh_cache_dir
+
+    if num_frames is None:
+        num_frames = count_frames(job)
+    for o in job.objects:  # parse each model once here; the shards read the cache
+        load_mesh_cached(job.resolve(o.path), o.units, mesh_cache_dir(job))
+    pending = [k for k in range(job.shards) if shard_frames(num_frames, job.shards, k)]
+    running: dict[int, tuple[subprocess.Popen, Path, object]] = {}
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONUNBUFFERED="1")
+    failures = []
+    bar = tqdm(total=num_frames, desc="render", unit="img", disable=not progress, smoothing=0.1)
+    bar.update(_count_done(job))
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                k = pending.pop(0)
+                log = logs / f"shard_{k:06d}.log"
+                fh = open(log, "a")
+                p = subprocess.Popen([python or sys.executable, "-m", "texpose.render.blender.worker",
+                                      str(job_path), str(k), "--threads", str(threads)],
+                                     stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                     cwd=str(Path(__file__).resolve().parents[2]))
+                running[k] = (p, log, fh)
+            time.sleep(0.3)
+            for k in list(running):
+                p, log, fh = running[k]
+                if p.poll() is not None:
+                    fh.close()
+                    del running[k]
+                    if p.returncode != 0:
+                        failures.append((k, p.returncode, log))
+            done = _count_done(job)
+            bar.update(done - bar.n)
+            if failures:
+                break
+    finally:
+        for k, (p, log, fh) in running.items():
+            if failures:
+                p.terminate()
+                p.wait()
+            fh.close()
+        bar.close()
+    if failures:
+        k, rc, log = failures[0]
+        raise RenderError(f"render shard {k} (chunk {chunk_dir(job, k)}) failed with exit code {rc} at "
+                          f"{_last_frame(log)}; see the log {log}\n--- last lines ---\n{_tail(log)}")
+    return out

@@ -1,0 +1,410 @@
+"""Render job specs: typed dataclasses, loaded from JSON/YAML and validated
+without Blender (the Kubric idea: the scene is plain data, Blender an adapter).
+
+A job says which objects to render (mesh file or BOP obj_id, material), which
+scene recipe (``blender_scenes/<name>.json``), how cameras and poses are chosen,
+the resolution (or a zoomed crop), the sampling settings, the seed, the output
+folder and the number of shards. Paths in a job file are relative to that file.
+
+Units: millimetres for poses and distances, degrees for angles, pixels for
+intrinsics (OpenCV convention, see :mod:`texpose.geometry.conventions`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..data.io import DataError, read_json
+
+RECIPES = ("black", "plain", "hdri", "images", "room")
+MATERIALS = ("mesh", "vertex", "texture", "pbr")
+POSE_SOURCES = ("random", "list", "match")
+DEVICES = ("cpu", "cuda", "optix")
+
+
+class JobError(DataError):
+    """A render job is malformed; the message names the file/field and the problem."""
+
+
+# ---------------------------------------------------------------- parts
+@dataclass
+class MaterialSpec:
+    """How an object looks.
+
+    kind: ``mesh`` (the model's own texture if it has one, else its vertex
+    colours, else grey), ``vertex`` (vertex colours, required), ``texture`` (UV
+    texture, required), ``pbr`` (random base colour, roughness, metallic per frame).
+    roughness / metallic: ranges sampled per frame (all kinds); hue/value jitter
+    applies to mesh colours (0 = exact CAD colours).
+    """
+
+    kind: str = "mesh"
+    roughness: tuple[float, float] = (0.5, 0.5)
+    metallic: tuple[float, float] = (0.0, 0.0)
+    specular: tuple[float, float] = (0.5, 0.5)
+    value_jitter: float = 0.0
+
+
+@dataclass
+class ObjectSpec:
+    """One object model: a mesh file (PLY/OBJ/GLB in ``units``) with its BOP obj_id."""
+
+    path: str
+    obj_id: int
+    material: MaterialSpec = field(default_factory=MaterialSpec)
+    units: str = "mm"
+
+
+@dataclass
+class CameraSpec:
+    """Intrinsics: a fixed BOP ``cam_K`` (9 row-major values) with width/height,
+    or, when ``fx_range`` is given, fx sampled per frame (fy = fx * fy/fx of cam_K)
+    and the principal point jittered by +-``c_jitter_px``."""
+
+    cam_K: list[float] = field(default_factory=lambda: [572.4114, 0.0, 325.2611, 0.0, 573.57043,
+                                                        242.04899, 0.0, 0.0, 1.0])
+    width: int = 640
+    height: int = 480
+    fx_range: tuple[float, float] | None = None
+    c_jitter_px: float = 0.0
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.asarray(self.cam_K, dtype=np.float64).reshape(3, 3)
+
+
+@dataclass
+class RandomViews:
+    """Random views of the target(s): camera on a shell around the first target.
+
+    distance_mm: camera-to-object distance; elevation_deg above the object's xy
+    plane; azimuth_deg; inplane_deg: roll about the viewing axis. The object
+    centre projects at a random pixel such that its projected box stays in the
+    image, except for a fraction up to ``max_truncation`` of the box size.
+    Extra targets (``objects_per_frame`` > 1) are placed around the first one
+    without intersecting it (bounding spheres ``spacing`` apart).
+    """
+
+    distance_mm: tuple[float, float] = (400.0, 1000.0)
+    elevation_deg: tuple[float, float] = (5.0, 89.0)
+    azimuth_deg: tuple[float, float] = (0.0, 360.0)
+    inplane_deg: tuple[float, float] = (-30.0, 30.0)
+    max_truncation: float = 0.0
+    objects_per_frame: int = 1
+    spacing: float = 1.05
+    scatter_mm: float = 300.0
+
+
+@dataclass
+class PoseSource:
+    """Where poses come from.
+
+    kind ``random``: :class:`RandomViews`. ``list``: every image of a BOP scene
+    (``scene_gt`` + ``scene_camera`` files; ``scene_gt`` may also be a BOP results
+    CSV of one scene, e.g. an estimator's predictions; each image's cam_K is used and the
+    resolution from ``camera``). ``match``: each frame draws one image of that list
+    at random and perturbs every pose (``rot_deg``, ``lateral_mm``, ``depth_frac``:
+    :func:`texpose.geometry.rotations.perturb_pose`), e.g. to match the pose
+    distribution of an estimator's predictions on real images.
+    """
+
+    kind: str = "random"
+    random: RandomViews = field(default_factory=RandomViews)
+    scene_gt: str | None = None
+    scene_camera: str | None = None
+    im_ids: list[int] | None = None
+    rot_deg: float = 10.0
+    lateral_mm: float = 10.0
+    depth_frac: float = 0.05
+
+
+@dataclass
+class CropSpec:
+    """Render directly a square zoom-in crop around a target (intrinsics adjusted
+    exactly: K_crop = A @ cam_K, see :class:`texpose.geometry.camera.ZoomCrop`).
+
+    The crop side is ``pad_scale`` x max(w, h) of the target's projected box,
+    with random scale jitter (x [1 - scale_jitter, 1 + scale_jitter]) and centre
+    shift (+-shift_jitter x box size), as GDR-Net's dynamic zoom-in.
+    """
+
+    enabled: bool = False
+    size: int = 128
+    pad_scale: float = 1.5
+    scale_jitter: float = 0.0
+    shift_jitter: float = 0.0
+    target: int = 0
+
+
+@dataclass
+class RecipeSpec:
+    """Scene recipe by name (``blender_scenes/<name>.json``) with overrides.
+
+    hdri: extra .exr/.hdr environment files (the 8 HDRIs shipped with bpy are
+    always available to ``hdri``/``images``/``room`` unless ``bundled_hdri`` is
+    false); images: folder of background photos (``images`` recipe; also used as
+    room textures when given); params: overrides of the recipe's JSON values.
+    """
+
+    name: str = "black"
+    hdri: list[str] = field(default_factory=list)
+    bundled_hdri: bool = True
+    images: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RenderSettings:
+    """Cycles settings.
+
+    samples / adaptive_threshold (0 = off); denoise: ``none`` or ``oidn``;
+    max_bounces; supersample: odd factor s: the image is rendered at s x the
+    resolution with pixel-centre samples, labels are read at the centre sub-pixel
+    (exact) and RGB is box-filtered (anti-aliased); threads 0 = all cores;
+    rgb_format png/jpg; label_render: ``same`` (labels from the passes of the
+    colour render) or ``separate`` (a second 1-sample render for the labels, the
+    BlenderProc way, only for comparisons); filter_width: pixel filter of the
+    colour render (labels need ~0: with ``same`` it is forced to 0.01 px);
+    depth_scale: mm per unit of the uint16 depth PNG;
+    depth_exr: also write float depth (mm) EXR; coords: write xyz/NOCS/normal EXR.
+    """
+
+    samples: int = 8
+    adaptive_threshold: float = 0.05
+    denoise: str = "none"
+    max_bounces: int = 3
+    supersample: int = 1
+    device: str = "cpu"
+    threads: int = 0
+    rgb_format: str = "png"
+    jpeg_quality: int = 95
+    depth_scale: float = 0.1
+    depth_exr: bool = False
+    coords: bool = True
+    persistent_data: bool = True
+    label_render: str = "same"
+    filter_width: float = 0.01
+
+
+@dataclass
+class JobSpec:
+    """A complete render job (see the module docstring)."""
+
+    objects: list[ObjectSpec]
+    out_dir: str
+    num_frames: int = 10
+    seed: int = 0
+    shards: int = 1
+    workers: int = 1
+    split: str = "train_pbr"
+    pose: PoseSource = field(default_factory=PoseSource)
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    crop: CropSpec = field(default_factory=CropSpec)
+    recipe: RecipeSpec = field(default_factory=RecipeSpec)
+    render: RenderSettings = field(default_factory=RenderSettings)
+    base_dir: str = "."
+
+    # -------------------------------------------------------------- helpers
+    def resolve(self, p: str | None) -> Path | None:
+        """A path of the job, relative to the job file's folder."""
+        if p is None:
+            return None
+        q = Path(p).expanduser()
+        return q if q.is_absolute() else Path(self.base_dir) / q
+
+    @property
+    def out_path(self) -> Path:
+        return self.resolve(self.out_dir)
+
+    def validate(self, check_files: bool = True) -> "JobSpec":
+        """Raise :class:`JobError` on any inconsistency; returns self."""
+        err = _Errors("job")
+        if not self.objects:
+            err.add("objects: at least one object is needed")
+        ids = [o.obj_id for o in self.objects]
+        if len(set(ids)) != len(ids):
+            err.add(f"objects: obj_id values must be unique, got {ids}")
+        for i, o in enumerate(self.objects):
+            if o.material.kind not in MATERIALS:
+                err.add(f"objects[{i}].material.kind: {o.material.kind!r} not in {MATERIALS}")
+            for name in ("roughness", "metallic", "specular"):
+                lo, hi = getattr(o.material, name)
+                if not 0.0 <= lo <= hi <= 1.0:
+                    err.add(f"objects[{i}].material.{name}: need 0 <= lo <= hi <= 1, got {(lo, hi)}")
+            if o.units not in ("mm", "cm", "dm", "m"):
+                err.add(f"objects[{i}].units: {o.units!r} not in mm, cm, dm, m")
+            if check_files and not self.resolve(o.path).is_file():
+                err.add(f"objects[{i}].path: {self.resolve(o.path)} not found")
+        if self.num_frames < 0:
+            err.add(f"num_frames: must be >= 0, got {self.num_frames}")
+        if self.shards < 1 or self.workers < 1:
+            err.add(f"shards and workers must be >= 1, got {self.shards}, {self.workers}")
+        p = self.pose
+        if p.kind not in POSE_SOURCES:
+            err.add(f"pose.kind: {p.kind!r} not in {POSE_SOURCES}")
+        if p.kind in ("list", "match"):
+            for name in ("scene_gt", "scene_camera"):
+                f = getattr(p, name)
+                if f is None:
+                    err.add(f"pose.{name}: required for pose.kind={p.kind!r}")
+                elif check_files and not self.resolve(f).is_file():
+                    err.add(f"pose.{name}: {self.resolve(f)} not found")
+        r = p.random
+        for name in ("distance_mm", "elevation_deg", "azimuth_deg", "inplane_deg"):
+            lo, hi = getattr(r, name)
+            if lo > hi:
+                err.add(f"pose.random.{name}: lo > hi in {(lo, hi)}")
+        if r.distance_mm[0] <= 0:
+            err.add("pose.random.distance_mm: must be > 0")
+        if not 0.0 <= r.max_truncation < 1.0:
+            err.add("pose.random.max_truncation: must be in [0, 1)")
+        if r.objects_per_frame < 1:
+            err.add("pose.random.objects_per_frame: must be >= 1")
+        c = self.camera
+        if len(c.cam_K) != 9:
+            err.add(f"camera.cam_K: needs 9 values, got {len(c.cam_K)}")
+        elif abs(c.cam_K[1]) > 1e-9 or c.cam_K[0] <= 0 or c.cam_K[4] <= 0:
+            err.add("camera.cam_K: needs fx, fy > 0 and no skew")
+        if c.width < 1 or c.height < 1:
+            err.add(f"camera: width/height must be positive, got {c.width}x{c.height}")
+        if self.crop.enabled and self.crop.size < 4:
+            err.add(f"crop.size: must be >= 4, got {self.crop.size}")
+        rc = self.recipe
+        if rc.name not in RECIPES and not str(rc.name).endswith(".json"):
+            err.add(f"recipe.name: {rc.name!r} not in {RECIPES} (or a path to a recipe .json)")
+        if rc.name == "images" and rc.images is None:
+            err.add("recipe.images: the 'images' recipe needs a folder of background photos")
+        if check_files and rc.images is not None and not self.resolve(rc.images).is_dir():
+            err.add(f"recipe.images: {self.resolve(rc.images)} is not a folder")
+        for i, h in enumerate(rc.hdri):
+            if Path(h).suffix.lower() not in (".exr", ".hdr"):
+                err.add(f"recipe.hdri[{i}]: {h} is not an .exr/.hdr file")
+            elif check_files and not self.resolve(h).is_file():
+                err.add(f"recipe.hdri[{i}]: {self.resolve(h)} not found")
+        s = self.render
+        if s.samples < 1:
+            err.add(f"render.samples: must be >= 1, got {s.samples}")
+        if s.denoise not in ("none", "oidn"):
+            err.add(f"render.denoise: {s.denoise!r} not in ('none', 'oidn')")
+        if s.supersample < 1 or s.supersample % 2 == 0:
+            err.add(f"render.supersample: must be an odd factor >= 1, got {s.supersample}")
+        if s.device not in DEVICES:
+            err.add(f"render.device: {s.device!r} not in {DEVICES}")
+        if s.rgb_format not in ("png", "jpg"):
+            err.add(f"render.rgb_format: {s.rgb_format!r} not in ('png', 'jpg')")
+        if s.label_render not in ("same", "separate"):
+            err.add(f"render.label_render: {s.label_render!r} not in ('same', 'separate')")
+        if s.depth_scale <= 0:
+            err.add("render.depth_scale: must be > 0")
+        err.raise_if_any()
+        return self
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return d
+
+
+class _Errors:
+    def __init__(self, where: str):
+        self.where, self.items = where, []
+
+    def add(self, msg: str) -> None:
+        self.items.append(msg)
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            raise JobError(f"{self.where}: invalid render job:\n  - " + "\n  - ".join(self.items))
+
+
+# ---------------------------------------------------------------- parsing
+def _from_dict(cls, d: Any, where: str):
+    """Build dataclass ``cls`` from a dict, rejecting unknown keys (typos)."""
+    if dataclasses.is_dataclass(d):
+        return d
+    if not isinstance(d, dict):
+        raise JobError(f"{where}: expected a mapping, got {type(d).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        raise JobError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
+    kw = {}
+    for k, v in d.items():
+        sub = _NESTED.get((cls, k))
+        if sub is not None and v is not None:
+            kw[k] = [_from_dict(sub, x, f"{where}.{k}[{i}]") for i, x in enumerate(v)] \
+                if k == "objects" else _from_dict(sub, v, f"{where}.{k}")
+        elif isinstance(v, list) and k in _TUPLE_FIELDS:
+            if len(v) != 2:
+                raise JobError(f"{where}.{k}: expected a [lo, hi] pair, got {v}")
+            kw[k] = (float(v[0]), float(v[1]))
+        else:
+            kw[k] = v
+    try:
+        return cls(**kw)
+    except TypeError as e:
+        raise JobError(f"{where}: {e}") from None
+
+
+_TUPLE_FIELDS = {"roughness", "metallic", "specular", "distance_mm", "elevation_deg", "azimuth_deg",
+                 "inplane_deg", "fx_range"}
+_NESTED = {(JobSpec, "objects"): ObjectSpec, (ObjectSpec, "material"): MaterialSpec,
+           (JobSpec, "pose"): PoseSource, (PoseSource, "random"): RandomViews,
+           (JobSpec, "camera"): CameraSpec, (JobSpec, "crop"): CropSpec,
+           (JobSpec, "recipe"): RecipeSpec, (JobSpec, "render"): RenderSettings}
+
+
+def job_from_dict(d: dict, base_dir: str | Path = ".", where: str = "job") -> JobSpec:
+    """Typed, validated-for-types job from a plain dict (see :func:`load_job`)."""
+    if not isinstance(d, dict):
+        raise JobError(f"{where}: a job is a mapping, got {type(d).__name__}")
+    for req in ("objects", "out_dir"):
+        if req not in d:
+            raise JobError(f"{where}: missing required key {req!r}")
+    d = dict(d)
+    d.setdefault("base_dir", str(base_dir))
+    job = _from_dict(JobSpec, d, where)
+    return job
+
+
+def load_job(path: str | Path, validate: bool = True) -> JobSpec:
+    """Read a job from JSON or YAML; relative paths are resolved against its folder."""
+    path = Path(path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+
+        if not path.is_file():
+            raise JobError(f"{path}: file not found")
+        try:
+            d = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise JobError(f"{path}: malformed YAML: {e}") from None
+    else:
+        d = read_json(path)
+    if isinstance(d, dict) and "base_dir" in d:
+        base = Path(d["base_dir"])
+        d["base_dir"] = str(base if base.is_absolute() else path.parent.resolve() / base)
+    job = job_from_dict(d, base_dir=path.parent.resolve(), where=str(path))
+    if validate:
+        try:
+            job.validate()
+        except JobError as e:
+            raise JobError(f"{path}: {e}") from None
+    return job
+
+
+def save_job(job: JobSpec, path: str | Path) -> None:
+    """Write the job as JSON (atomic); base_dir is made absolute so the file is portable."""
+    from ..data.io import write_json
+
+    d = job.to_dict()
+    d["base_dir"] = str(Path(job.base_dir).resolve())
+    write_json(path, d)
+
+
+def job_json(job: JobSpec) -> str:
+    return json.dumps(job.to_dict(), indent=2, sort_keys=True)
