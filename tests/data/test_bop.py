@@ -126,3 +126,15 @@ def test_depth_png_roundtrip(tmp_path):
     assert np.abs(back - d).max() <= 0.05 + 1e-9
     with pytest.raises(DataError, match="does not fit uint16"):
         write_depth(tmp_path / "x.png", np.array([[70000.0]]), 1.0)
+
+
+def test_atomic_files_get_umask_mode(tmp_path):
+    import os
+    import stat
+
+    from texpose.data import write_json
+
+    write_json(tmp_path / "x.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "x.json").stat().st_mode) == 0o666 & ~umask

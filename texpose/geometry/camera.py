@@ -56,8 +56,11 @@ def pixel_rays(cam_K: np.ndarray, height: int, width: int,
     o = np.zeros_like(d)
     if T_m2c is not None:
         R, t = split_T(T_m2c)
-        o = o + (-R.T @ t)
-        d = d @ R  # R^T d for each row
+        # a true inverse: annotated rotations (LM-O) can be ~1 % off orthonormal, and the
+        # rays must invert exactly the projection that applies R as given
+        Rinv = np.linalg.inv(R)
+        o = o + (-Rinv @ t)
+        d = d @ Rinv.T
     return o, d
 
 
