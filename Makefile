@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python scripts/eval_demo.py
+	$(BIN)/python scripts/bake_texture.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
