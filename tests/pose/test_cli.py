@@ -1,0 +1,81 @@
+"""`texpose train-pose` / `texpose predict` smoke test on the tiny BOP dataset."""
+import json
+
+import numpy as np
+
+from texpose.cli import main
+from texpose.data.io import read_mask
+from texpose.data.results import read_results
+from texpose.pose.train import load_checkpoint
+
+
+def test_train_pose_and_predict_cli(tiny_bop, tmp_path, capsys):
+    out = tmp_path / "model"
+    rc = main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "24",
+               "--iterations", "2", "--batch-size", "4", "--input-size", "32", "--threads", "1", "--quiet"])
+    assert rc == 0
+    ck = load_checkpoint(out / "checkpoint.pt")
+    assert ck["iteration"] == 2 and ck["obj_ids"] == [1] and ck["config"]["num_synth"] == 24
+    # fine-tune from it on the BOP scene's own GT crops (as the self-supervision loop does)
+    rc = main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "ft"),
+               "--train-dataset", str(tiny_bop), "--train-split", "test", "--fine-tune", str(out / "checkpoint.pt"),
+               "--iterations", "2", "--batch-size", "4", "--input-size", "32", "--threads", "1", "--quiet"])
+    assert rc == 0
+    ft = load_checkpoint(tmp_path / "ft" / "checkpoint.pt")
+    assert ft["config"]["lr"] == 1e-4 and ft["config"]["fine_tune"] is True
+
+    dets = [{"scene_id": 0, "image_id": 2, "category_id": 1, "bbox": [50, 30, 40, 40], "score": 0.9},
+            {"scene_id": 0, "image_id": 2, "category_id": 1, "bbox": [60, 40, 30, 30], "score": 0.5},
+            {"scene_id": 0, "image_id": 5, "category_id": 1, "bbox": [40, 20, 50, 50], "score": 1.0}]
+    (tmp_path / "dets.json").write_text(json.dumps(dets))
+    pred = tmp_path / "pred"
+    rc = main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+               "--detections", str(tmp_path / "dets.json"), "--out", str(pred), "--threads", "1", "--quiet"])
+    assert rc == 0
+    assert (pred / "results.csv").is_file()
+    ests = read_results(pred / "results.csv")  # an untrained model may fail PnP: no row, never a bad one
+    assert all(e.scene_id == 0 and e.obj_id == 1 and e.im_id in (2, 5) for e in ests)
+    index = json.loads((pred / "000000" / "mask_visib_index.json").read_text())
+    assert [(m["im_id"], m["est_idx"]) for m in index["masks"]] == [(2, 0), (2, 1), (5, 0)]
+    for m in index["masks"]:
+        assert read_mask(pred / "000000" / m["file"]).shape == (120, 160)
+    assert (pred / "run_info_predict.json").is_file()
+
+    # GT boxes (benchmark mode), a bad detections file, a missing checkpoint
+    rc = main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+               "--images", "1,2", "--out", str(tmp_path / "pred_gt"), "--threads", "1", "--quiet"])
+    assert rc == 0
+    idx = json.loads((tmp_path / "pred_gt" / "000000" / "mask_visib_index.json").read_text())
+    assert sorted(m["im_id"] for m in idx["masks"]) == [1, 2]
+    (tmp_path / "bad.json").write_text(json.dumps([{"image_id": 1, "bbox": [1, 2, 3]}]))
+    capsys.readouterr()
+    rc = main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+               "--detections", str(tmp_path / "bad.json"), "--out", str(tmp_path / "x"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "bad.json: detection 0" in err
+    rc = main(["predict", "--checkpoint", str(tmp_path / "nope.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+               "--out", str(tmp_path / "x"), "--quiet"])
+    assert rc == 1 and "pose checkpoint not found" in capsys.readouterr().err
+
+
+def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
+    out = tmp_path / "head"
+    assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "8",
+                 "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--patch-pnp", "--threads", "1",
+                 "--quiet"]) == 0
+    for mode in ("head", "hybrid"):
+        assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop),
+                     "--scene-id", "0", "--images", "0,1", "--pose", mode, "--out", str(tmp_path / mode),
+                     "--threads", "1", "--quiet"]) == 0
+    head = read_results(tmp_path / "head" / "results.csv")
+    assert len(head) == 2  # the head always answers
+    assert all(np.isfinite(e.T_m2c).all() and e.T_m2c[2, 3] > 0 for e in head)
+    # a PnP-only model cannot serve the head modes: clear error
+    plain = tmp_path / "plain"
+    assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",
+                 "8", "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--threads", "1",
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop),
+                 "--scene-id", "0", "--pose", "head", "--out", str(tmp_path / "x"), "--quiet"]) == 1
+    assert "Patch-PnP head" in capsys.readouterr().err

@@ -1,0 +1,116 @@
+"""`texpose train-pose` and `texpose predict`."""
+from __future__ import annotations
+
+import argparse
+
+from ..data.bop import BopDataset
+from ..data.io import DataError
+from .config import AugmentConfig, PoseModelConfig, PoseTrainConfig, fine_tune_config
+
+
+def _ids(text: str | None) -> list[int] | None:
+    from ..eval.cli import parse_id_list
+
+    return parse_id_list(text)
+
+
+def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser("train-pose", help="train the GDR-Net-style pose estimator (dense xyz + mask, PnP)",
+                       description="Train a pose estimator from scratch (or fine-tune one) on ray-cast crops of the "
+                                   "CAD models and/or a BOP dataset with ground truth (e.g. texpose render output).")
+    t.add_argument("--dataset", required=True, help="BOP dataset with models/ (and models_info.json) of the objects")
+    t.add_argument("--obj-ids", required=True, help="objects, e.g. 1,5,9 (one model with a head per object)")
+    t.add_argument("--out", required=True, help="output folder (checkpoint.pt, loss_curve.png, run info)")
+    t.add_argument("--train-dataset", help="BOP dataset with GT to crop from (default: none, ray-cast crops only)")
+    t.add_argument("--train-split", default="train_pbr")
+    t.add_argument("--train-scenes", help="scene ids of --train-dataset; default: all of the split")
+    t.add_argument("--crops-per-instance", type=int, default=2)
+    t.add_argument("--synth-crops", type=int, default=None,
+                   help="ray-cast crops per object (CAD colours, random backgrounds); default 2000 without "
+                        "--train-dataset, 0 with it")
+    t.add_argument("--views", choices=["sphere", "upper"], default="sphere",
+                   help="rotations of the ray-cast crops: uniform, or camera above the model's xy plane "
+                        "(LineMOD/BOP PBR convention, model +z up)")
+    t.add_argument("--depth-mm", default="550,1250", help="object distance range of the ray-cast crops, mm")
+    t.add_argument("--input-size", type=int, default=64, help="crop side (multiple of 32); maps are half of it")
+    t.add_argument("--width", type=int, default=32, help="first-stage channels (ResNet-18 = 64)")
+    t.add_argument("--patch-pnp", action="store_true", help="also train the Patch-PnP head (needed for "
+                   "predict --pose head|hybrid); PnP on the dense maps stays the default")
+    t.add_argument("--minutes", type=float, help="wall-clock budget; the cosine anneal ends exactly there")
+    t.add_argument("--iterations", type=int, default=20000, help="iteration budget when --minutes is not given")
+    t.add_argument("--batch-size", type=int, default=32)
+    t.add_argument("--lr", type=float, default=None, help="default 1e-3 (1e-4 with --fine-tune)")
+    t.add_argument("--fine-tune", metavar="CKPT", help="start from this checkpoint: lr 1e-4, batch-norm frozen")
+    t.add_argument("--backgrounds", help="folder of background images (default: procedural backgrounds)")
+    t.add_argument("--device", default="cpu", help="cpu or cuda")
+    t.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--no-resume", action="store_true", help="start over even if OUT/checkpoint.pt exists")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=run_train_pose)
+
+    p = sub.add_parser("predict", help="predict poses (BOP results CSV) and visible masks (mask_visib layout)",
+                       description="Predict 6D poses from 2D boxes: a detections JSON or jittered GT amodal boxes.")
+    p.add_argument("--checkpoint", required=True, help="train-pose checkpoint.pt")
+    p.add_argument("--dataset", required=True, help="BOP dataset root")
+    p.add_argument("--split", default="test")
+    p.add_argument("--scene-id", type=int, action="append", required=True, help="scene id (repeatable)")
+    p.add_argument("--images", help="image ids '3,8,17' or a file; default: all with boxes")
+    p.add_argument("--obj-ids", help="objects; default: all the model knows")
+    p.add_argument("--detections", help="BOP/COCO-style detections JSON (list of {scene_id, image_id, "
+                   "category_id, bbox [x,y,w,h], score}); default: jittered GT boxes (benchmarking only)")
+    p.add_argument("--box-seed", type=int, default=0, help="seed of the GT box jitter")
+    p.add_argument("--pose", choices=["pnp", "head", "hybrid"], default="pnp",
+                   help="pose from RANSAC-PnP on the maps (default), the Patch-PnP head, or R from PnP + t from head")
+    p.add_argument("--out", required=True, help="output folder: results.csv, SCENE/mask_visib/, index JSON")
+    p.add_argument("--results-name", default="results.csv")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run_predict)
+
+
+def run_train_pose(args) -> int:
+    from ..runinfo import set_threads
+    from .run import synth_config_for, train_pose
+
+    ds = BopDataset(args.dataset)
+    obj_ids = _ids(args.obj_ids)
+    if not obj_ids:
+        raise DataError("--obj-ids is empty")
+    try:
+        depth = tuple(float(x) for x in args.depth_mm.split(","))
+        assert len(depth) == 2 and 0 < depth[0] < depth[1]
+    except (ValueError, AssertionError):
+        raise DataError(f"--depth-mm {args.depth_mm!r}: expected 'near,far' in mm") from None
+    set_threads(args.threads)
+    model = PoseModelConfig(input_size=args.input_size, width=args.width, num_objects=len(obj_ids),
+                            patch_pnp=args.patch_pnp)
+    n_synth = args.synth_crops if args.synth_crops is not None else (0 if args.train_dataset else 2000)
+    cfg = PoseTrainConfig(obj_ids=obj_ids, model=model, augment=AugmentConfig(background_dir=args.backgrounds),
+                          batch_size=args.batch_size, iterations=args.iterations, minutes=args.minutes,
+                          device=args.device, seed=args.seed, threads=args.threads, num_synth=n_synth)
+    if args.fine_tune:
+        cfg = fine_tune_config(cfg, args.fine_tune)
+    if args.lr is not None:
+        cfg.lr = args.lr
+    ck = train_pose(cfg, ds.root, args.out, synth_config_for(ds, views=args.views, depth_mm=depth),
+                    args.train_dataset, args.train_split, _ids(args.train_scenes), args.crops_per_instance,
+                    resume=not args.no_resume, progress=not args.quiet)
+    print(f"wrote {ck}")
+    return 0
+
+
+def run_predict(args) -> int:
+    from ..runinfo import set_threads, write_run_info
+    from .predict import predict_dataset, read_detections
+
+    set_threads(args.threads)
+    ds = BopDataset(args.dataset)
+    dets = read_detections(args.detections) if args.detections else None
+    path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, _ids(args.images),
+                           _ids(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
+                           progress=not args.quiet)
+    write_run_info(args.out, "predict", vars(args) | {"func": None}, args.box_seed)
+    print(f"wrote {path}")
+    return 0

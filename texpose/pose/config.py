@@ -1,0 +1,82 @@
+"""Typed configs of the pose estimator: network, augmentation, training.
+
+Each config is paired with what it builds: PoseModelConfig -> :class:`texpose.pose.model.PoseNet`,
+AugmentConfig -> :class:`texpose.pose.augment.Augmenter`, PoseTrainConfig -> :class:`texpose.pose.train.PoseTrainer`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class PoseModelConfig:
+    """GDR-Net-style encoder-decoder: crop (B, 3, S, S) -> mask logits and NOCS xyz at S / 2."""
+
+    input_size: int = 64              # crop side S (64 or 128 on a CPU; 256 as GDR-Net on a GPU)
+    width: int = 32                   # channels of the first stage (ResNet-18 uses 64: this is half width)
+    blocks: tuple[int, ...] = (2, 2, 2, 2)  # residual blocks per encoder stage (ResNet-18 layout)
+    decoder_width: int = 64
+    num_objects: int = 1              # one output head (mask + xyz) per object
+    patch_pnp: bool = False           # optional learned Patch-PnP head (allocentric 6D R + SITE)
+    patch_pnp_detach: bool = True     # head input detached from the maps (FACTS: end-to-end wrecks xyz early)
+    pad_scale: float = 1.5            # crop side = pad_scale * max(box w, h)
+
+    @property
+    def output_size(self) -> int:
+        return self.input_size // 2
+
+    def __post_init__(self):
+        if self.input_size % 32 != 0:
+            raise ValueError(f"input_size must be a multiple of 32, got {self.input_size}")
+        self.blocks = tuple(int(b) for b in self.blocks)
+
+
+@dataclass
+class AugmentConfig:
+    """Sim-to-real image augmentation (all sampled from one torch.Generator)."""
+
+    p_background: float = 1.0         # replace the background where a foreground mask is known
+    background_dir: str | None = None  # folder of images; None: procedural noise / gradients
+    brightness: float = 0.3
+    contrast: float = 0.3
+    saturation: float = 0.3
+    hue: float = 0.03
+    p_blur: float = 0.3
+    blur_sigma: tuple[float, float] = (0.3, 1.2)
+    noise_std: float = 0.03           # max std of additive Gaussian noise, image in [0, 1]
+    enabled: bool = True
+
+
+@dataclass
+class PoseTrainConfig:
+    """Optimisation: AdamW, flat then cosine ending exactly at the budget (time or iterations)."""
+
+    obj_ids: list[int] = field(default_factory=lambda: [1])
+    model: PoseModelConfig = field(default_factory=PoseModelConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    batch_size: int = 32
+    iterations: int = 20000           # iteration budget (used when minutes is None)
+    minutes: float | None = None      # wall-clock budget; the anneal ends exactly there
+    flat_fraction: float = 0.5        # share of the budget at constant lr before the cosine
+    w_mask: float = 1.0
+    w_xyz: float = 1.0
+    w_head: float = 1.0
+    zoom_shift: float = 0.25          # dynamic zoom-in: box centre shift, x box size
+    zoom_scale: float = 0.25          # and scale change, +-fraction
+    fine_tune: bool = False           # lr 1e-4 and frozen batch-norm statistics (set via fine_tune_config)
+    init_checkpoint: str | None = None
+    device: str = "cpu"
+    seed: int = 0
+    threads: int | None = None        # None: every core (texpose.runinfo.set_threads)
+    log_every: int = 20
+    checkpoint_every_s: float = 120.0
+    num_synth: int = 2000             # ray-cast crops per object when training on the CAD model alone
+
+
+def fine_tune_config(cfg: PoseTrainConfig, init_checkpoint: str) -> PoseTrainConfig:
+    """FACTS defaults for fine-tuning on synthesised views: lr 1e-4, batch-norm statistics frozen."""
+    from dataclasses import replace
+
+    return replace(cfg, lr=1e-4, fine_tune=True, init_checkpoint=str(init_checkpoint))

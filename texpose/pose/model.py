@@ -1,0 +1,154 @@
+"""PoseNet: a small GDR-Net-style residual encoder-decoder.
+
+Crop (B, 3, S, S) -> per object: visible-mask logits (B, 1, S/2, S/2) and NOCS xyz
+(B, 3, S/2, S/2) in [0, 1] (sigmoid). Encoder: a half-width ResNet-18 layout
+(a stride-2 stem, then stages of ``width`` x 1, 2, 4, 8 channels at S/4 .. S/32,
+BasicBlocks); decoder: bilinear upsampling with skip connections back to S/2. One output head per object,
+selected by ``obj_index`` (multi-object models). About 3.2 M parameters at width 32.
+
+Optional Patch-PnP head (GDR-Net): from the (detached by default) maps and the
+crop's pixel coordinates, regress an allocentric 6D rotation and the
+scale-invariant translation SITE = ((o - c) / s, t_z s / (f D)) where o is the
+projected object centre, c and s the crop's centre and side in image pixels, f the
+focal length and D the model's NOCS box diagonal (computed from the crop intrinsics).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..geometry.rotations import rot6d_to_matrix
+from .config import PoseModelConfig
+
+
+def _norm(c: int) -> nn.Module:
+    return nn.BatchNorm2d(c)
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int = 1):
+        super().__init__()
+        self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.b1 = _norm(cout)
+        self.c2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.b2 = _norm(cout)
+        self.skip = None
+        if stride != 1 or cin != cout:
+            self.skip = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm(cout))
+
+    def forward(self, x):
+        y = F.relu(self.b1(self.c1(x)), inplace=True)
+        y = self.b2(self.c2(y))
+        return F.relu(y + (x if self.skip is None else self.skip(x)), inplace=True)
+
+
+def _conv_bn_relu(cin: int, cout: int, k: int = 3, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), _norm(cout), nn.ReLU(inplace=True))
+
+
+class PatchPnPHead(nn.Module):
+    """(B, 4 + 2, s, s) maps + coordinates -> (B, 6) allocentric rot6d and (B, 3) SITE."""
+
+    def __init__(self, size: int, width: int = 64):
+        super().__init__()
+        self.convs = nn.Sequential(_conv_bn_relu(6, width, 3, 2), _conv_bn_relu(width, width, 3, 2),
+                                   _conv_bn_relu(width, width, 3, 2))
+        n = width * (size // 8) ** 2
+        self.fc = nn.Sequential(nn.Linear(n, 256), nn.ReLU(inplace=True), nn.Linear(256, 9))
+        with torch.no_grad():  # start at identity rotation, centred object, typical depth ratio 1.5
+            self.fc[-1].weight.mul_(0.01)
+            self.fc[-1].bias.copy_(torch.tensor([1.0, 0, 0, 0, 1, 0, 0, 0, 1.5]))
+
+    def forward(self, x):
+        y = self.fc(self.convs(x).flatten(1))
+        return y[:, :6], y[:, 6:]
+
+
+class PoseNet(nn.Module):
+    """Built from a PoseModelConfig. forward(img (B,3,S,S), obj_index (B,) or None) -> dict with
+    mask_logits (B, 1, s, s), xyz (B, 3, s, s) and, with the head, rot6d_allo (B, 6), site (B, 3)."""
+
+    def __init__(self, cfg: PoseModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        chans = [w * m for m in (1, 2, 4, 8)][:len(cfg.blocks)]
+        self.stem = _conv_bn_relu(3, w, 3, 2)  # S/2
+        stages, cin = [], w
+        for i, (c, n) in enumerate(zip(chans, cfg.blocks)):
+            blocks = [BasicBlock(cin, c, 2)] + [BasicBlock(c, c) for _ in range(n - 1)]
+            stages.append(nn.Sequential(*blocks))
+            cin = c
+        self.stages = nn.ModuleList(stages)
+        d = cfg.decoder_width
+        # skip connections from the stem (S/2) and every stage but the last
+        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in [w] + chans])
+        self.refine = nn.ModuleList([_conv_bn_relu(d, d) for _ in chans])
+        self.out_conv = _conv_bn_relu(d, d)
+        self.head = nn.Conv2d(d, 4 * cfg.num_objects, 1)
+        self.patch_pnp = PatchPnPHead(cfg.output_size) if cfg.patch_pnp else None
+        s = cfg.output_size
+        g = (torch.arange(s, dtype=torch.float32) + 0.5) / s - 0.5
+        yy, xx = torch.meshgrid(g, g, indexing="ij")
+        self.register_buffer("coords", torch.stack([xx, yy])[None], persistent=False)
+
+    def forward(self, img: torch.Tensor, obj_index: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        B, C, H, W = img.shape
+        S = self.cfg.input_size
+        if C != 3 or H != S or W != S:
+            raise ValueError(f"PoseNet expects (B, 3, {S}, {S}) crops, got {tuple(img.shape)}")
+        x = self.stem(img)
+        feats = [x]
+        for st in self.stages:
+            x = st(x)
+            feats.append(x)
+        y = self.lateral[-1](feats[-1])
+        for i in range(len(feats) - 2, -1, -1):
+            y = F.interpolate(y, size=feats[i].shape[-2:], mode="bilinear", align_corners=False)
+            y = self.refine[i](y + self.lateral[i](feats[i]))
+        out = self.head(self.out_conv(y)).view(B, self.cfg.num_objects, 4, *y.shape[-2:])
+        if obj_index is None:
+            if self.cfg.num_objects != 1:
+                raise ValueError("a multi-object PoseNet needs obj_index (B,)")
+            obj_index = torch.zeros(B, dtype=torch.long, device=img.device)
+        out = out[torch.arange(B, device=img.device), obj_index.long()]
+        res = {"mask_logits": out[:, :1], "xyz": torch.sigmoid(out[:, 1:])}
+        if self.patch_pnp is not None:
+            maps = torch.cat([res["xyz"], torch.sigmoid(res["mask_logits"])], 1)
+            if self.cfg.patch_pnp_detach:
+                maps = maps.detach()
+            rot6d, site = self.patch_pnp(torch.cat([maps, self.coords.expand(B, -1, -1, -1)], 1))
+            res["rot6d_allo"], res["site"] = rot6d, site
+        return res
+
+
+def site_targets(T_m2c: torch.Tensor, K_crop: torch.Tensor, size: int, diag: torch.Tensor) -> torch.Tensor:
+    """SITE (B, 3) of poses T_m2c (B, 4, 4) mm seen by crop intrinsics K_crop (B, 3, 3) of a
+    size x size crop; diag (B,) the model's NOCS box diagonal, mm.
+
+    ((o - c) / s, t_z s / (f D)) in image terms equals ((o' + 0.5) / S - 0.5, t_z S / (f' D))
+    in crop terms (o', f' of the crop camera), so the crop intrinsics suffice."""
+    t = T_m2c[:, :3, 3]
+    p = torch.einsum("bij,bj->bi", K_crop, t)
+    o = p[:, :2] / p[:, 2:3]
+    return torch.cat([(o + 0.5) / size - 0.5, (t[:, 2] * size / (K_crop[:, 0, 0] * diag))[:, None]], 1)
+
+
+def decode_site(rot6d_allo: torch.Tensor, site: torch.Tensor, K_crop: torch.Tensor, size: int,
+                diag: torch.Tensor) -> torch.Tensor:
+    """Head outputs -> egocentric T_m2c (B, 4, 4) mm (inverse of :func:`site_targets`)."""
+    from ..geometry.rotations import allocentric_to_egocentric_torch
+
+    tz = site[:, 2] * K_crop[:, 0, 0] * diag / size
+    o = (site[:, :2] + 0.5) * size - 0.5
+    ray = torch.linalg.solve(K_crop, torch.cat([o, torch.ones_like(o[:, :1])], 1).unsqueeze(-1)).squeeze(-1)
+    t = ray * tz[:, None]
+    R = allocentric_to_egocentric_torch(rot6d_to_matrix(rot6d_allo), t)
+    T = torch.eye(4, dtype=R.dtype, device=R.device).repeat(len(R), 1, 1)
+    T[:, :3, :3], T[:, :3, 3] = R, t
+    return T
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

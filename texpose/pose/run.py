@@ -1,0 +1,77 @@
+"""High-level training from datasets (what `texpose train-pose` and the self-supervision loop call)."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..data.bop import BopDataset
+from ..data.io import DataError
+from .bank import CropBank
+from .config import PoseModelConfig, PoseTrainConfig
+from .objects import ObjectModel
+from .synth import SynthConfig, synth_crops
+
+
+def load_objects(dataset: BopDataset, obj_ids: list[int]):
+    """(ObjectModel list, MeshRaycaster list) of a dataset's CAD models (models_info symmetries)."""
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+
+    objs, casters = [], []
+    for oid in obj_ids:
+        mesh = load_mesh(dataset.model_path(oid))
+        objs.append(ObjectModel.from_mesh(oid, mesh, dataset.models_info.get(oid)))
+        casters.append(MeshRaycaster(mesh))
+    return objs, casters
+
+
+def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
+    """SynthConfig with the dataset's camera (camera.json) when it has one."""
+    cfg = SynthConfig()
+    cam = dataset.camera
+    if cam is not None:
+        cfg = replace(cfg, width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
+    return replace(cfg, **overrides)
+
+
+def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path, synth: SynthConfig | None = None,
+               train_dataset: str | Path | None = None, train_split: str = "train_pbr",
+               train_scenes: list[int] | None = None, crops_per_instance: int = 2, resume: bool = True,
+               progress: bool = True) -> Path:
+    """Train (or fine-tune, with cfg.init_checkpoint) on ``cfg.num_synth`` ray-cast crops per object
+    of ``dataset``'s CAD models (cached in OUT) plus crops of ``train_dataset``'s GT instances.
+    Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint."""
+    from .bop_source import bop_crops
+    from .train import PoseTrainer, load_checkpoint
+
+    ds = BopDataset(dataset)
+    out = Path(out_dir)
+    if cfg.init_checkpoint:
+        mc = dict(load_checkpoint(cfg.init_checkpoint)["model_config"])
+        mc["blocks"] = tuple(mc["blocks"])
+        cfg.model = PoseModelConfig(**mc)
+    S = cfg.model.input_size
+    objs, casters = load_objects(ds, list(cfg.obj_ids))
+    synth = synth or synth_config_for(ds)
+    rng = np.random.default_rng(cfg.seed)
+    banks = []
+    if cfg.num_synth > 0:
+        cache = out / f"synth_crops_{S}_{cfg.num_synth}_{synth.views}_s{cfg.seed}.npz"
+        if resume and cache.is_file():
+            banks.append(CropBank.load(cache))
+        else:
+            sb = CropBank.concat([synth_crops(c.mesh, cfg.num_synth, S, rng, synth, i, o.syms, c, progress)
+                                  for i, (o, c) in enumerate(zip(objs, casters))])
+            sb.save(cache)
+            banks.append(sb)
+    if train_dataset is not None:
+        tds = BopDataset(train_dataset)
+        scenes = train_scenes or tds.scene_ids(train_split)
+        banks.append(bop_crops(tds, scenes, objs, casters, S, rng, train_split, crops_per_instance,
+                               zoom_shift=cfg.zoom_shift, zoom_scale=cfg.zoom_scale, pad_scale=cfg.model.pad_scale,
+                               progress=progress))
+    if not banks:
+        raise DataError("no training data: give a train dataset or num_synth > 0")
+    return PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress).train()

@@ -1,0 +1,169 @@
+"""Ray-cast training crops: a fast, label-exact, NON-photoreal source of training data.
+
+Each crop is ray cast (embree, texpose.geometry.raycast) straight into the zoomed
+square of a random pose seen by a full-size camera: the CAD colours (vertex colours
+or texture) under a random Lambertian light at the S x S input grid, and the exact
+amodal mask and model coordinates at the S/2 x S/2 output grid. Random elliptic
+occluders (flat colour or noise) cut the visible mask, analytically at both grids.
+The background is left for the augmenter to replace (``fg`` marks object +
+occluders). Nothing here is photoreal: no shadows, inter-reflections or sensor
+model; use the Blender renderer (texpose render) for that. It is what lets a pose
+estimator be trained and tested in seconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from ..geometry.camera import make_K, project_model
+from ..geometry.conventions import make_T
+from ..geometry.mesh import Mesh
+from ..geometry.raycast import MeshRaycaster
+from ..geometry.rotations import allocentric_to_egocentric, random_rotations
+from .bank import CropBank
+from .crops import NocsBox, input_and_output_crops, jitter_bbox, symmetric_equivalent, xyz_targets
+
+LM_K = make_K(572.4114, 573.57043, 325.2611, 242.04899)
+
+
+@dataclass
+class SynthConfig:
+    """Pose and appearance sampling of ray-cast crops."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 572.4114
+    fy: float = 573.57043
+    cx: float = 325.2611
+    cy: float = 242.04899
+    depth_mm: tuple[float, float] = (550.0, 1250.0)   # LM-O range of object distances
+    views: str = "sphere"                            # "sphere": uniform SO(3); "upper": camera above model z = 0
+    elevation_deg: tuple[float, float] = (-10.0, 90.0)  # "upper": camera elevation over the model's xy plane
+    roll_deg: float = 45.0                           # "upper": in-plane rotation about the viewing ray, +-
+    image_margin: float = 0.1                        # object centre kept this far from the border (x size)
+    p_occluder: float = 0.5
+    occluder_size: tuple[float, float] = (0.1, 0.4)   # ellipse semi-axis, x crop side
+    min_visible: float = 0.3                         # drop an occluder that hides more than 1 - this
+    ambient: tuple[float, float] = (0.35, 0.8)
+    zoom_shift: float = 0.25
+    zoom_scale: float = 0.25
+    pad_scale: float = 1.5
+
+    @property
+    def cam_K(self) -> np.ndarray:
+        return make_K(self.fx, self.fy, self.cx, self.cy)
+
+
+def upper_view_rotation(rng: np.random.Generator, elevation_deg=(-10.0, 90.0), roll_deg: float = 45.0) -> np.ndarray:
+    """Allocentric R_m2c of a camera looking at the model centre from azimuth U(0, 360),
+    elevation U(elevation_deg) over the model's xy plane (model +z up, as LineMOD and BOP's
+    PBR renders), image-up along model +z, then rolled by U(-roll_deg, roll_deg)."""
+    az = rng.uniform(0, 2 * np.pi)
+    el = np.radians(rng.uniform(*elevation_deg))
+    c = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])  # towards the camera
+    z_c = -c
+    x_c = np.cross(z_c, [0.0, 0.0, 1.0])
+    n = np.linalg.norm(x_c)
+    x_c = x_c / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+    y_c = np.cross(z_c, x_c)
+    R = np.stack([x_c, y_c, z_c])  # rows: camera axes in model coordinates = R_m2c
+    roll = np.radians(rng.uniform(-roll_deg, roll_deg))
+    Rz = np.array([[np.cos(roll), -np.sin(roll), 0], [np.sin(roll), np.cos(roll), 0], [0, 0, 1]])
+    return Rz @ R
+
+
+def sample_pose(rng: np.random.Generator, cfg: SynthConfig) -> np.ndarray:
+    """Rotation (uniform, or from the upper hemisphere); centre uniform in the image (minus a
+    margin) at a uniform depth."""
+    if cfg.views == "sphere":
+        R = random_rotations(rng, 1)[0]
+    elif cfg.views == "upper":
+        R = upper_view_rotation(rng, cfg.elevation_deg, cfg.roll_deg)
+    else:
+        raise ValueError(f"SynthConfig.views must be 'sphere' or 'upper', got {cfg.views!r}")
+    z = rng.uniform(*cfg.depth_mm)
+    m = cfg.image_margin
+    u = rng.uniform(m * cfg.width, (1 - m) * cfg.width)
+    v = rng.uniform(m * cfg.height, (1 - m) * cfg.height)
+    K = cfg.cam_K
+    t = z * np.array([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], 1.0])
+    if cfg.views == "upper":  # the view is defined along the ray to the object
+        R = allocentric_to_egocentric(R, t)
+    return make_T(R, t)
+
+
+def projected_bbox(mesh: Mesh, T_m2c: np.ndarray, cam_K: np.ndarray) -> np.ndarray:
+    """Amodal [x, y, w, h] of the projected vertices (pixel-centre extent)."""
+    uv = project_model(mesh.vertices, T_m2c, cam_K)
+    lo, hi = np.floor(uv.min(0) + 0.5), np.floor(uv.max(0) + 0.5)
+    return np.array([lo[0], lo[1], hi[0] - lo[0] + 1, hi[1] - lo[1] + 1])
+
+
+def _ellipse(size: int, grid_scale: float, cx, cy, a, b, ang) -> np.ndarray:
+    """Boolean ellipse on a size x size grid whose pixel centres sit at input-crop
+    continuous coordinates (i + 0.5) * grid_scale - 0.5."""
+    g = (np.arange(size) + 0.5) * grid_scale - 0.5
+    X, Y = np.meshgrid(g, g)
+    c, s = np.cos(ang), np.sin(ang)
+    dx, dy = X - cx, Y - cy
+    return ((c * dx + s * dy) / a) ** 2 + ((-s * dx + c * dy) / b) ** 2 <= 1.0
+
+
+def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbox_xywh, input_size: int,
+                nocs_box: NocsBox, rng: np.random.Generator, cfg: SynthConfig,
+                syms: np.ndarray | None = None) -> dict:
+    """One labelled crop around ``bbox_xywh`` (already jittered if wanted)."""
+    S = input_size
+    crop_in, crop_out = input_and_output_crops(bbox_xywh, S, cfg.pad_scale)
+    gb = caster.render(T_m2c, crop_in.K(cam_K), S, S, with_color=True)
+    light = rng.normal(size=3)
+    light[2] = -abs(light[2]) - 0.5          # towards the camera side
+    light /= np.linalg.norm(light)
+    amb = rng.uniform(*cfg.ambient)
+    lam = np.clip(-(gb.normal_c @ light), 0.0, 1.0)
+    shade = amb + (1.0 - amb) * lam
+    tint = rng.uniform(0.85, 1.15, size=3)
+    rgb = np.clip(gb.color * shade[..., None] * tint, 0, 1)
+    rgb = np.where(gb.hit[..., None], rgb, 0.0)
+    mask_full, xyz = xyz_targets(caster, T_m2c, cam_K, crop_out, nocs_box, syms)
+    occ_in = np.zeros((S, S), bool)
+    occ_out = np.zeros_like(mask_full)
+    if rng.uniform() < cfg.p_occluder:
+        a, b = rng.uniform(*cfg.occluder_size, size=2) * S
+        # centre near the crop border so the object is partly, not fully, hidden
+        side = rng.integers(4)
+        p = rng.uniform(0.1, 0.9) * S
+        q = rng.uniform(0.0, 0.25) * S
+        cx, cy = [(p, q), (p, S - q), (q, p), (S - q, p)][side]
+        ang = rng.uniform(0, np.pi)
+        occ_out = _ellipse(crop_out.out_size, S / crop_out.out_size, cx, cy, a, b, ang)
+        if rng.uniform() < 0.5:
+            col = rng.uniform(0, 1, size=3)[None, None] * np.ones((S, S, 3))
+        else:
+            col = rng.uniform(0, 1, size=(S, S, 3))
+        if (mask_full & ~occ_out).sum() >= cfg.min_visible * mask_full.sum():
+            occ_in = _ellipse(S, 1.0, cx, cy, a, b, ang)
+            rgb = np.where(occ_in[..., None], col, rgb)
+        else:  # it would hide too much of the object: no occluder (the random draws stay the same)
+            occ_out = np.zeros_like(mask_full)
+    T_sym, _ = symmetric_equivalent(T_m2c, syms)
+    return dict(rgb=(rgb * 255 + 0.5).astype(np.uint8), fg=gb.hit | occ_in, mask_visib=mask_full & ~occ_out,
+                mask=mask_full, xyz=xyz, K_crop=crop_in.K(cam_K), T_m2c=T_sym)
+
+
+def synth_crops(mesh: Mesh, n: int, input_size: int, rng: np.random.Generator, cfg: SynthConfig = SynthConfig(),
+                obj_index: int = 0, syms: np.ndarray | None = None, caster: MeshRaycaster | None = None,
+                progress: bool = True) -> CropBank:
+    """``n`` ray-cast crops of ``mesh`` (random poses, dynamic zoom-in jitter of the box)."""
+    caster = caster or MeshRaycaster(mesh)
+    box = NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max)
+    K = cfg.cam_K
+    recs = []
+    for _ in tqdm(range(n), desc="ray-cast crops", disable=not progress, leave=False):
+        T = sample_pose(rng, cfg)
+        bbox = jitter_bbox(projected_bbox(mesh, T, K), rng, cfg.zoom_shift, cfg.zoom_scale)
+        recs.append(render_crop(caster, T, K, bbox, input_size, box, rng, cfg, syms))
+    st = {k: np.stack([r[k] for r in recs]) for k in recs[0]}
+    return CropBank(obj_index=np.full(n, obj_index, np.int64), **st)

@@ -1,0 +1,268 @@
+"""Training of PoseNet on crop banks: losses, schedule, checkpoints, resume.
+
+Losses (GDR-Net): BCE on the visible mask, L1 on NOCS xyz inside the visible GT
+mask (targets are symmetry-aware, see texpose.pose.crops); with the optional
+Patch-PnP head, L1 on SITE and a point-matching loss on the rotation (model box
+corners in NOCS units). Schedule: AdamW, lr flat for ``flat_fraction`` of the
+budget, then cosine to 0 exactly at the budget, the budget being the iteration
+count or, with ``minutes``, wall-clock time (FACTS: ending the anneal exactly at
+the budget roughly doubled ADD at 12 min).
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from ..data.io import DataError, atomic_path, write_json
+from ..geometry.rotations import egocentric_to_allocentric, rot6d_to_matrix
+from ..runinfo import set_threads, to_jsonable, write_run_info
+from .augment import Augmenter
+from .bank import CropBank
+from .config import AugmentConfig, PoseModelConfig, PoseTrainConfig
+from .model import PoseNet, count_parameters, site_targets
+from .objects import ObjectModel
+
+CKPT_NAME = "checkpoint.pt"
+
+
+def lr_factor(progress: float, flat_fraction: float) -> float:
+    """Flat, then cosine from 1 to 0 at progress 1."""
+    if progress <= flat_fraction:
+        return 1.0
+    p = min((progress - flat_fraction) / max(1.0 - flat_fraction, 1e-9), 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def freeze_batchnorm(model: torch.nn.Module) -> None:
+    """Keep running statistics fixed (fine-tuning on a small, shifted data set)."""
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
+def batch_tensors(bank: CropBank, idx: np.ndarray, device: str) -> dict[str, torch.Tensor]:
+    """Crop bank rows -> tensors: img (B, 3, S, S) in [0, 1], fg (B, S, S) or None, mask_visib (B, 1, s, s),
+    xyz (B, 3, s, s), K_crop (B, 3, 3), T_m2c (B, 4, 4), obj_index (B,)."""
+    t = {"img": torch.from_numpy(bank.rgb[idx]).permute(0, 3, 1, 2).float() / 255.0,
+         "fg": None if bank.fg is None else torch.from_numpy(bank.fg[idx]),
+         "mask_visib": torch.from_numpy(bank.mask_visib[idx]).float().unsqueeze(1),
+         "xyz": torch.from_numpy(bank.xyz[idx]).permute(0, 3, 1, 2).float(),
+         "K_crop": torch.from_numpy(bank.K_crop[idx]).float(),
+         "T_m2c": torch.from_numpy(bank.T_m2c[idx]).float(),
+         "obj_index": torch.from_numpy(bank.obj_index[idx]).long()}
+    return {k: (v.to(device) if v is not None else None) for k, v in t.items()}
+
+
+def pose_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cfg: PoseTrainConfig,
+                objects: list[ObjectModel] | None = None) -> dict[str, torch.Tensor]:
+    """Loss terms (scalars) and their weighted sum under "total"."""
+    m = batch["mask_visib"]
+    loss_mask = F.binary_cross_entropy_with_logits(out["mask_logits"], m)
+    loss_xyz = ((out["xyz"] - batch["xyz"]).abs() * m).sum() / (3 * m.sum()).clamp_min(1.0)
+    terms = {"mask": loss_mask, "xyz": loss_xyz}
+    total = cfg.w_mask * loss_mask + cfg.w_xyz * loss_xyz
+    if "site" in out and objects is not None:
+        diag = torch.tensor([objects[i].nocs.diag for i in batch["obj_index"].tolist()], dtype=out["site"].dtype,
+                            device=out["site"].device)
+        S = cfg.model.input_size
+        site_gt = site_targets(batch["T_m2c"], batch["K_crop"], S, diag)
+        T = batch["T_m2c"].detach().cpu().double().numpy()
+        R_allo = torch.from_numpy(egocentric_to_allocentric(T[:, :3, :3], T[:, :3, 3])).to(out["site"])
+        corners = torch.tensor([[x, y, z] for x in (-.5, .5) for y in (-.5, .5) for z in (-.5, .5)],
+                               dtype=out["site"].dtype, device=out["site"].device)
+        R = rot6d_to_matrix(out["rot6d_allo"])
+        loss_rot = (corners @ R.transpose(1, 2) - corners @ R_allo.transpose(1, 2)).abs().mean()
+        loss_site = (out["site"] - site_gt).abs().mean()
+        terms.update(rot=loss_rot, site=loss_site)
+        total = total + cfg.w_head * (loss_rot + loss_site)
+    terms["total"] = total
+    return terms
+
+
+class PoseTrainer:
+    """Trains a PoseNet for ``cfg.obj_ids`` on a CropBank; writes OUT/checkpoint.pt (config, weights,
+    optimiser, obj ids, object models, history), OUT/loss_curve.png, OUT/history.json, run info."""
+
+    def __init__(self, cfg: PoseTrainConfig, objects: list[ObjectModel], bank: CropBank, out_dir: str | Path,
+                 resume: bool = True, progress: bool = True):
+        if [o.obj_id for o in objects] != list(cfg.obj_ids):
+            raise ValueError(f"objects {[o.obj_id for o in objects]} do not match cfg.obj_ids {cfg.obj_ids}")
+        if len(bank) == 0:
+            raise DataError("the training crop bank is empty")
+        if bank.rgb.shape[1] != cfg.model.input_size:
+            raise ValueError(f"crops are {bank.rgb.shape[1]} px, the model expects {cfg.model.input_size}")
+        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+            raise RuntimeError("device 'cuda' requested but torch sees no CUDA device")
+        self.cfg, self.objects, self.bank = cfg, objects, bank
+        self.out = Path(out_dir)
+        self.progress = progress
+        cfg.model.num_objects = len(cfg.obj_ids)
+        self.model = PoseNet(cfg.model).to(cfg.device)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.augment = Augmenter(cfg.augment)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.iteration, self.elapsed = 0, 0.0
+        self.history: list[dict] = []
+        ck = self.out / CKPT_NAME
+        if resume and ck.is_file():
+            self._load_state(torch.load(ck, map_location=cfg.device, weights_only=False), full=True)
+        elif cfg.init_checkpoint:
+            self._load_state(load_checkpoint(cfg.init_checkpoint, cfg.device), full=False)
+
+    def _load_state(self, ck: dict, full: bool) -> None:
+        if ck["obj_ids"] != list(self.cfg.obj_ids):
+            raise DataError(f"checkpoint objects {ck['obj_ids']} differ from {self.cfg.obj_ids}")
+        try:
+            self.model.load_state_dict(ck["model"])
+        except RuntimeError as e:
+            raise DataError(f"checkpoint network does not match the configured one "
+                            f"({ck['model_config']} vs {to_jsonable(self.cfg.model)}): {str(e)[:200]}") from None
+        if full:
+            self.opt.load_state_dict(ck["optimizer"])
+            self.iteration, self.elapsed = ck["iteration"], ck["elapsed"]
+            self.history = ck.get("history", [])
+            if "rng" in ck:
+                self.rng.bit_generator.state = ck["rng"]
+                self.gen.set_state(ck["torch_gen"])
+
+    def progress_fraction(self) -> float:
+        cfg = self.cfg
+        if cfg.minutes is not None:
+            return self.elapsed / (60.0 * cfg.minutes)
+        return self.iteration / max(cfg.iterations, 1)
+
+    def save(self) -> Path:
+        ck = {"config": to_jsonable(self.cfg), "model_config": to_jsonable(self.cfg.model),
+              "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
+              "iteration": self.iteration, "elapsed": self.elapsed, "obj_ids": list(self.cfg.obj_ids),
+              "objects": [o.to_dict() for o in self.objects], "history": self.history,
+              "rng": self.rng.bit_generator.state, "torch_gen": self.gen.get_state()}
+        path = self.out / CKPT_NAME
+        with atomic_path(path) as tmp:
+            torch.save(ck, tmp)
+        return path
+
+    def step(self) -> dict[str, float]:
+        cfg = self.cfg
+        self.model.train()
+        if cfg.fine_tune:
+            freeze_batchnorm(self.model)
+        idx = self.rng.integers(0, len(self.bank), cfg.batch_size)
+        b = batch_tensors(self.bank, idx, "cpu")
+        b["img"] = self.augment(b["img"], b["fg"], self.gen)  # on CPU: the generator lives there
+        b = {k: (v.to(cfg.device) if v is not None else None) for k, v in b.items()}
+        for g in self.opt.param_groups:
+            g["lr"] = cfg.lr * lr_factor(self.progress_fraction(), cfg.flat_fraction)
+        out = self.model(b["img"], b["obj_index"])
+        terms = pose_losses(out, b, cfg, self.objects)
+        self.opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        self.opt.step()
+        return {k: float(v.detach()) for k, v in terms.items()}
+
+    def train(self) -> Path:
+        """Run to the budget (resuming where a checkpoint left off); returns the checkpoint path."""
+        cfg = self.cfg
+        if cfg.threads is not None or cfg.device == "cpu":
+            set_threads(cfg.threads)
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_run_info(self.out, "train_pose", cfg, cfg.seed,
+                       extra={"n_crops": len(self.bank), "parameters": count_parameters(self.model)})
+        total = None if cfg.minutes is not None else cfg.iterations
+        bar = tqdm(total=total, initial=self.iteration if total else 0, desc="train-pose",
+                   disable=not self.progress, unit="it")
+        last_ck = time.monotonic()
+        win_t, win_n = time.monotonic(), 0
+        while self.progress_fraction() < 1.0:
+            t0 = time.monotonic()
+            terms = self.step()
+            self.elapsed += time.monotonic() - t0
+            self.iteration += 1
+            win_n += cfg.batch_size
+            bar.update(1)
+            if self.iteration % cfg.log_every == 0 or self.progress_fraction() >= 1.0:
+                rate = win_n / max(time.monotonic() - win_t, 1e-9)
+                win_t, win_n = time.monotonic(), 0
+                rec = {"iteration": self.iteration, "elapsed_s": round(self.elapsed, 2), "crops_per_s": rate,
+                       "lr": self.opt.param_groups[0]["lr"], **terms}
+                self.history.append(rec)
+                bar.set_postfix(loss=f"{terms['total']:.4f}", xyz=f"{terms['xyz']:.4f}",
+                                mask=f"{terms['mask']:.3f}", crops_s=f"{rate:.0f}")
+            if time.monotonic() - last_ck > cfg.checkpoint_every_s:
+                self.save()
+                last_ck = time.monotonic()
+        bar.close()
+        path = self.save()
+        write_json(self.out / "history.json", self.history)
+        plot_history(self.history, self.out / "loss_curve.png")
+        return path
+
+
+def plot_history(history: list[dict], path: str | Path) -> None:
+    """Loss curves (log scale) against iterations, PNG."""
+    if not history:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = [h["iteration"] for h in history]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    for k in ("total", "mask", "xyz", "rot", "site"):
+        if k in history[0]:
+            ax.plot(it, [h[k] for h in history], label=k)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("loss")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
+    """A train-pose checkpoint as a dict (clear error if the file is not one)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: pose checkpoint not found")
+    try:
+        ck = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:  # torch raises several types for a corrupt file
+        raise DataError(f"{path}: cannot read the pose checkpoint ({e})") from None
+    for k in ("model", "model_config", "obj_ids", "objects"):
+        if k not in ck:
+            raise DataError(f"{path}: not a texpose pose checkpoint (no {k!r})")
+    return ck
+
+
+def model_from_checkpoint(ck: dict, device: str = "cpu") -> tuple[PoseNet, list[ObjectModel]]:
+    mc = dict(ck["model_config"])
+    mc["blocks"] = tuple(mc["blocks"])
+    model = PoseNet(PoseModelConfig(**mc)).to(device)
+    model.load_state_dict(ck["model"])
+    model.eval()
+    return model, [ObjectModel.from_dict(d) for d in ck["objects"]]
+
+
+def train_config_from_dict(d: dict) -> PoseTrainConfig:
+    """Inverse of to_jsonable for a PoseTrainConfig (used to resume with the same settings)."""
+    d = dict(d)
+    m = dict(d.pop("model"))
+    m["blocks"] = tuple(m["blocks"])
+    a = dict(d.pop("augment"))
+    a["blur_sigma"] = tuple(a["blur_sigma"])
+    return PoseTrainConfig(model=PoseModelConfig(**m), augment=AugmentConfig(**a), **d)
+
+
+__all__ = ["PoseTrainer", "pose_losses", "lr_factor", "load_checkpoint", "model_from_checkpoint",
+           "train_config_from_dict", "plot_history", "batch_tensors", "freeze_batchnorm"]
