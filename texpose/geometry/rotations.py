@@ -7,9 +7,13 @@ nor kornia has them.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:  # torch is imported lazily: data-only commands should not pay ~3 s for it
+    import torch
 
 from .conventions import make_T, split_T
 
@@ -43,11 +47,13 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     return q.reshape(R.shape[:-2] + (4,))
 
 
-def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
+def rot6d_to_matrix(d6: "torch.Tensor") -> "torch.Tensor":
     """(..., 6) -> (..., 3, 3), Gram-Schmidt on the two columns (Zhou et al.).
 
     The 6 numbers are the first two *columns* of R, as GDR-Net uses them.
     """
+    import torch
+
     a1, a2 = d6[..., 0:3], d6[..., 3:6]
     b1 = torch.nn.functional.normalize(a1, dim=-1)
     b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
@@ -55,8 +61,10 @@ def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     return torch.stack([b1, b2, b3], dim=-1)
 
 
-def matrix_to_rot6d(R: torch.Tensor) -> torch.Tensor:
+def matrix_to_rot6d(R: "torch.Tensor") -> "torch.Tensor":
     """(..., 3, 3) -> (..., 6): first two columns, concatenated."""
+    import torch
+
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
 
 
@@ -107,8 +115,10 @@ def egocentric_to_allocentric(R_ego: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.swapaxes(C, -1, -2) @ np.asarray(R_ego)
 
 
-def allocentric_to_egocentric_torch(R_allo: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+def allocentric_to_egocentric_torch(R_allo: "torch.Tensor", t: "torch.Tensor") -> "torch.Tensor":
     """Differentiable (B, 3, 3), (B, 3) version of :func:`allocentric_to_egocentric`."""
+    import torch
+
     ray = torch.nn.functional.normalize(t, dim=-1)
     z = torch.zeros_like(ray)
     z[..., 2] = 1.0
