@@ -1,0 +1,250 @@
+"""Texture benchmark on LM-O (../shared/data/lmo): learned texture vs references.
+
+Per object: the images showing it are split (even positions -> train, odd -> test).
+Training gets poses perturbed from GT (rot 5 deg, lateral 5 mm, depth 2 %, fixed seed)
+and visible masks z-buffered at those noisy poses (all annotated objects perturbed).
+Evaluation renders the static texture at the GT poses of the test images (128 x 128
+crops of 1.5 x the GT box) and measures PSNR / SSIM over visible pixels (z-buffer of
+the annotated models at GT, eroded 1 px), keeping only test images whose BOP
+visib_fract (from real depth, sees the unannotated benchvise) is not below the
+z-buffer's by more than 0.05. References measured in the same run: CAD vertex colours,
+mean colour, naive multi-view per-vertex colour average (noisy poses), and the learner
+trained with GT poses + GT masks. Optional ablation (E_adv / E_reg on/off).
+
+    python benchmarks/texture.py --objects 9 --iters 400 --pretrain-iters 400 --ablation
+
+GT poses are read here (evaluation code) and never by texpose.texture training code.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from texpose.data.bop import BopDataset  # noqa: E402
+from texpose.data.gt_masks import bbox_from_mask, compute_image_masks  # noqa: E402
+from texpose.data.io import write_image, write_json  # noqa: E402
+from texpose.geometry.camera import crop_from_bbox  # noqa: E402
+from texpose.geometry.mesh import Mesh, load_mesh  # noqa: E402
+from texpose.geometry.raycast import MeshRaycaster  # noqa: E402
+from texpose.geometry.rotations import perturb_pose  # noqa: E402
+from texpose.texture.data import TextureDataset  # noqa: E402
+from texpose.texture.field import FieldConfig  # noqa: E402
+from texpose.texture.renders import image_grid, render_view  # noqa: E402
+from texpose.texture.trainer import (PretrainConfig, TextureConfig, TextureTrainer,  # noqa: E402
+                                     pretrain_geometry)
+
+LMO = ROOT / ".." / "shared" / "data" / "lmo"
+
+
+def psnr_ssim(pred: np.ndarray, real: np.ndarray, vis: np.ndarray) -> tuple[float, float]:
+    """PSNR / SSIM (11x11 Gaussian, kornia) over visible pixels; invisible ones copied from real."""
+    import kornia
+
+    se = ((pred - real) ** 2)[vis].mean()
+    psnr = float(-10 * np.log10(max(se, 1e-10)))
+    p = np.where(vis[..., None], pred, real)
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1)[None].float()  # noqa: E731
+    ssim_map = kornia.metrics.ssim(t(p), t(real), 11).mean(1)[0].numpy()
+    return psnr, float(ssim_map[vis].mean())
+
+
+def naive_vertex_average(mesh: Mesh, caster: MeshRaycaster, views: list[dict]) -> Mesh:
+    """FACTS' baseline: average the pixel colours each vertex sees (z-buffer visibility,
+    inside the visible mask) over the training photos at their (noisy) poses."""
+    acc = np.zeros((len(mesh.vertices), 3))
+    cnt = np.zeros(len(mesh.vertices))
+    for v in views:
+        T, K, img, vis = v["T"], v["K"], v["img"], v["mask"]
+        H, W = vis.shape
+        gb = caster.render(T, K, H, W, with_color=False)
+        pc = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        uv = pc @ K.T
+        uv = uv[:, :2] / uv[:, 2:3]
+        u, w = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        ok = (u >= 0) & (u < W) & (w >= 0) & (w < H)
+        idx = np.nonzero(ok)[0]
+        ok2 = vis[w[idx], u[idx]] & (np.abs(gb.depth[w[idx], u[idx]] - pc[idx, 2]) < 3.0)
+        idx = idx[ok2]
+        acc[idx] += img[w[idx], u[idx]].astype(np.float64) / 255.0
+        cnt[idx] += 1
+    col = mesh.vertex_colors.astype(np.float64).copy() if mesh.vertex_colors is not None else np.full(
+        (len(mesh.vertices), 3), 0.5)
+    seen = cnt > 0
+    col[seen] = acc[seen] / cnt[seen, None]
+    return Mesh(mesh.vertices, mesh.faces, mesh.vertex_normals, col.astype(np.float32))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--objects", default="9,5,12")
+    ap.add_argument("--iters", type=int, default=600)
+    ap.add_argument("--pretrain-iters", type=int, default=500)
+    ap.add_argument("--crop", type=int, default=128)
+    ap.add_argument("--batch-images", type=int, default=8)
+    ap.add_argument("--geo-width", type=int, default=128)
+    ap.add_argument("--geo-depth", type=int, default=8)
+    ap.add_argument("--head-width", type=int, default=128)
+    ap.add_argument("--lr", type=float, default=TextureConfig.lr)
+    ap.add_argument("--lambda-transient", type=float, default=TextureConfig.lambda_transient)
+    ap.add_argument("--ablation", action="store_true", help="also E_adv/E_reg on/off with noisy poses")
+    ap.add_argument("--no-gt-run", action="store_true", help="skip the GT-pose upper bound")
+    ap.add_argument("--eval-every", type=int, default=0, help="evaluate the noisy run during training")
+    ap.add_argument("--max-test", type=int, default=0, help="cap on test images (0 = all)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="/tmp/texpose_texture_bench")
+    ap.add_argument("--figures", default=None, help="write a comparison grid PNG here per object")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    out = Path(args.out)
+    ds = BopDataset(LMO)
+    scene = ds.scene(2, "test")
+    H, W = ds.camera.height, ds.camera.width
+    casters = {o: MeshRaycaster(load_mesh(ds.model_path(o))) for o in sorted(ds.models_info)}
+    report = {"args": vars(args), "objects": {}}
+    for obj in [int(x) for x in args.objects.split(",")]:
+        t_obj = time.perf_counter()
+        rng = np.random.default_rng(args.seed + obj)
+        mesh, caster = casters[obj].mesh, casters[obj]
+        ids = [im for im in scene.image_ids if any(g.obj_id == obj for g in scene.gt[im])]
+        train_ids, test_ids = ids[0::2], ids[1::2]
+        # ---- training inputs: noisy poses and z-buffered masks at those poses
+        inputs = {"noisy": {}, "gt": {}}
+        for im in train_ids:
+            gts = scene.gt[im]
+            K = scene.camera(im).cam_K
+            T_gt = [g.T_m2c for g in gts]
+            T_no = [perturb_pose(T, rng, 5.0, 5.0, 0.02) for T in T_gt]
+            k = [g.obj_id for g in gts].index(obj)
+            for key, Ts in (("noisy", T_no), ("gt", T_gt)):
+                m = compute_image_masks(casters, [g.obj_id for g in gts], Ts, K, H, W)[k].mask_visib
+                inputs[key][im] = (Ts[k], m)
+        rgb = {im: scene.rgb(im) for im in train_ids}
+        # ---- evaluation targets at GT poses
+        tests = []
+        for im in test_ids:
+            gts = scene.gt[im]
+            k = [g.obj_id for g in gts].index(obj)
+            K = scene.camera(im).cam_K
+            res = compute_image_masks(casters, [g.obj_id for g in gts], [g.T_m2c for g in gts], K, H, W)[k]
+            bop_vf = scene.gt_info[im][k].visib_fract if scene.gt_info else 1.0
+            if res.info.px_count_visib < 200 or bop_vf < res.info.visib_fract - 0.05:
+                continue  # an unmodelled occluder (benchvise) hides part of the object
+            T = gts[k].T_m2c
+            crop = crop_from_bbox(bbox_from_mask(res.mask), args.crop)
+            real = crop.warp(scene.rgb(im)).astype(np.float32) / 255.0
+            vis = cv2.erode(crop.warp(res.mask_visib.astype(np.uint8), cv2.INTER_NEAREST),
+                            np.ones((3, 3), np.uint8)).astype(bool)
+            tests.append({"im": im, "T": T, "K": K, "crop": crop, "real": real, "vis": vis})
+        if args.max_test:
+            tests = tests[:args.max_test]
+        print(f"obj {obj}: {len(train_ids)} train, {len(tests)}/{len(test_ids)} test images kept", flush=True)
+
+        def evaluate(render_fn) -> dict:
+            ps, ss = [], []
+            for t in tests:
+                p = render_fn(t)
+                a, b = psnr_ssim(p, t["real"], t["vis"])
+                ps.append(a)
+                ss.append(b)
+            return {"psnr": float(np.mean(ps)), "ssim": float(np.mean(ss))}
+
+        def cad_render(m: Mesh):
+            c = MeshRaycaster(m)
+            return lambda t: c.render(t["T"], t["crop"].K(t["K"]), args.crop, args.crop).color
+
+        res_obj: dict = {"n_train": len(train_ids), "n_test": len(tests)}
+        res_obj["cad_colours"] = evaluate(cad_render(mesh))
+        # mean colour of the training images' masked pixels (noisy masks)
+        mc = np.concatenate([rgb[im][inputs["noisy"][im][1]] for im in train_ids]).mean(0) / 255.0
+        res_obj["mean_colour"] = evaluate(lambda t: np.broadcast_to(mc, t["real"].shape).astype(np.float32))
+        navg = naive_vertex_average(mesh, caster, [{"T": inputs["noisy"][im][0], "K": scene.camera(im).cam_K,
+                                                    "img": rgb[im], "mask": inputs["noisy"][im][1]}
+                                                   for im in train_ids])
+        res_obj["naive_vertex_average_noisy"] = evaluate(cad_render(navg))
+        print(json.dumps({k: v for k, v in res_obj.items() if isinstance(v, dict)}), flush=True)
+        # ---- pretraining (CAD only), shared by all runs of this object
+        fcfg = FieldConfig(geo_depth=args.geo_depth, geo_width=args.geo_width, geo_skip=args.geo_depth // 2,
+                           head_width=args.head_width)
+        t0 = time.perf_counter()
+        pre = pretrain_geometry(mesh, PretrainConfig(iters=args.pretrain_iters, field=fcfg, bf16=True,
+                                                     seed=args.seed, progress=False), out / f"obj{obj}")
+        res_obj["pretrain"] = {"iters": args.pretrain_iters, "seconds": time.perf_counter() - t0,
+                               "final": {k: float(np.mean(pre.history[k][-20:])) for k in ("rgb", "mask", "depth")}}
+        print("pretrain", json.dumps(res_obj["pretrain"]), flush=True)
+        runs = [("noisy_adv_reg", "noisy", True, True)]
+        if not args.no_gt_run:
+            runs.append(("gt_adv_reg", "gt", True, True))
+        if args.ablation:
+            runs += [("noisy_none", "noisy", False, False), ("noisy_adv", "noisy", True, False),
+                     ("noisy_reg", "noisy", False, True)]
+        grids = {}
+        for name, key, adv, reg in runs:
+            views = [TextureDataset.make_view(im, rgb[im], scene.camera(im).cam_K, inputs[key][im][0], caster,
+                                              inputs[key][im][1], args.crop) for im in train_ids]
+            dset = TextureDataset([v for v in views if v is not None], mesh, caster, args.crop)
+            cfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=adv, use_reg=reg,
+                                lr=args.lr, lr_end=args.lr / 10, lambda_transient=args.lambda_transient,
+                                bf16=True, seed=args.seed, progress=False, ckpt_every=0)
+            tr = TextureTrainer(pre, dset, cfg, out / f"obj{obj}" / name)
+            curve = []
+            fld_render = lambda t, f=None: render_view(f or tr.field, caster, t["T"], t["K"], 0, 0,  # noqa: E731
+                                                       crop=t["crop"]).rgb
+            t0 = time.perf_counter()
+
+            def cb(trainer, t0=t0, curve=curve):
+                tt = time.perf_counter()
+                e = evaluate(fld_render)
+                curve.append({"iter": trainer.iteration, "train_seconds": trainer.history["time"][-1], **e})
+                print(f"  {name} it {trainer.iteration}: {e}", flush=True)
+
+            ev = args.eval_every if name == "noisy_adv_reg" else 0
+            tr.train(resume=False, callback=cb if ev else None, callback_every=ev)
+            train_s = tr.history["time"][-1]
+            r = evaluate(fld_render)
+            r.update({"iters": args.iters, "train_seconds": train_s, "seconds_per_iter": train_s / args.iters,
+                      "final_mse": float(np.mean(tr.history["mse"][-20:])), "curve": curve})
+            if curve:
+                fin = r["psnr"]
+                hit = [c for c in curve if c["psnr"] >= fin - 0.3]
+                r["seconds_to_within_0.3dB_of_final"] = hit[0]["train_seconds"] if hit else train_s
+            res_obj[name] = r
+            print(name, json.dumps({k: v for k, v in r.items() if k != "curve"}), flush=True)
+            if name == "noisy_adv_reg":
+                grids["learned"] = [fld_render(t) for t in tests[:4]]
+        res_obj["object_seconds"] = time.perf_counter() - t_obj
+        report["objects"][obj] = res_obj
+        write_json(out / "texture_benchmark.json", report)
+        if args.figures and grids:
+            rows = [[t["real"], np.where(t["vis"][..., None], t["real"], t["real"] * 0.3),
+                     cad_render(mesh)(t), cad_render(navg)(t), g] for t, g in zip(tests[:4], grids["learned"])]
+            write_image(Path(args.figures) / f"texture_obj{obj}_grid.png", image_grid(rows))
+    # ---- summary table
+    print("\nobject | CAD | mean | naive avg (noisy) | learned noisy | learned GT | PSNR dB (SSIM)")
+    for obj, r in report["objects"].items():
+        f = lambda k: f"{r[k]['psnr']:.2f} ({r[k]['ssim']:.3f})" if k in r else "-"  # noqa: E731
+        print(f"{obj} | {f('cad_colours')} | {f('mean_colour')} | {f('naive_vertex_average_noisy')} | "
+              f"{f('noisy_adv_reg')} | {f('gt_adv_reg')}")
+    if args.ablation:
+        print("\nablation (noisy poses): object | none | +E_adv | +E_reg | both")
+        for obj, r in report["objects"].items():
+            print(obj, "|", " | ".join(f"{r[k]['psnr']:.2f}" for k in ("noisy_none", "noisy_adv", "noisy_reg",
+                                                                       "noisy_adv_reg") if k in r))
+    print(f"\nwritten {out / 'texture_benchmark.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,62 @@
+import numpy as np
+import torch
+
+from texpose.geometry.raycast import MeshRaycaster
+from texpose.texture.rays import cast, render_rays_chunked
+from texpose.texture.sampler import SamplerConfig, dense_samples, ray_box, shell_samples
+
+from conftest import CAM_K, IMG_H, IMG_W
+
+
+def test_ray_box():
+    o = torch.tensor([[0.0, 0.0, -10.0], [5.0, 5.0, -10.0]])
+    d = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    tn, tf, ok = ray_box(o, d, torch.tensor([-1.0, -1, -1]), torch.tensor([1.0, 1, 1]))
+    assert ok.tolist() == [True, False]
+    assert torch.allclose(tn[0], torch.tensor(9.0)) and torch.allclose(tf[0], torch.tensor(11.0))
+
+
+def test_shell_samples_placement():
+    o = torch.zeros(3, 3)
+    d = torch.tensor([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    lo, hi = torch.tensor([-20.0, -20, 80]), torch.tensor([20.0, 20, 120])
+    t_hit = torch.tensor([95.0, 98.0, 0.0])
+    hit = torch.tensor([True, True, False])
+    cfg = SamplerConfig(n_shell=6, shell_eps=0.1, n_front=2)
+    g = torch.Generator().manual_seed(0)
+    t, dt = shell_samples(o, d, t_hit, hit, lo, hi, cfg, radius_mm=20.0, generator=g)
+    assert t.shape == (3, 8)
+    eps = 0.1 * 20.0 / d.norm(dim=-1)
+    assert ((t[:2, 2:] >= (t_hit - eps)[:2, None]) & (t[:2, 2:] <= (t_hit + eps)[:2, None])).all()
+    assert (t[:2, :2] <= (t_hit - eps)[:2, None]).all() and (t[:2, :2] >= 80.0).all()
+    assert (torch.diff(t, dim=1) >= 0).all()  # sorted along every ray
+    assert torch.allclose(dt[0, 2:].sum(), 2 * eps[0])  # bins tile the shell exactly
+    assert (t[2] >= 80).all() and (t[2] <= 120).all() and torch.allclose(dt[2].sum(), torch.tensor(40.0))
+    td, dd = dense_samples(o, d, lo, hi, 16)
+    assert torch.allclose(dd[0].sum(), torch.tensor(40.0))
+
+
+def test_shell_matches_dense_rendering(pretrained, scene):
+    """The shell sampler renders what 128 dense samples through the box render."""
+    cad, _, _, T_gt, _ = scene
+    caster = MeshRaycaster(cad)
+    rays, gb = cast(caster, T_gt[0], CAM_K, IMG_H, IMG_W)
+    win = caster.pixel_window(T_gt[0], CAM_K, IMG_H, IMG_W, margin=3)
+    u0, v0, u1, v1 = win
+    idx = torch.from_numpy((np.arange(v0, v1)[:, None] * IMG_W + np.arange(u0, u1)[None]).reshape(-1))
+    sub = rays[idx]
+    fld = pretrained
+    # static branch with fresh heads (as the texture learner starts) and the pretraining branch
+    for mode in ("pretrain", "static"):
+        sh = render_rays_chunked(fld, sub, mode, SamplerConfig())
+        de = render_rays_chunked(fld, sub, mode, SamplerConfig(), dense=128)
+        hit = sub.hit
+        dop = (sh.opacity[hit] - de.opacity[hit]).abs()
+        assert dop.mean() < 0.06 and dop.median() < 0.02  # differences only at grazing silhouette rays
+        assert (sh.opacity[~hit] - de.opacity[~hit]).abs().mean() < 0.05
+        assert (sh.rgb - de.rgb).abs().mean() < 0.03
+        both = hit & (de.opacity > 0.5)
+        assert (sh.depth[both] - de.depth[both]).abs().median() < 1.0  # mm
+    # and it is the right geometry: opaque on the CAD silhouette, depth at the CAD surface
+    assert sh.opacity[hit].mean() > 0.9 and sh.opacity[~hit].mean() < 0.1
+    assert (sh.depth[hit] - sub.t_hit[hit]).abs().median() < 2.0

@@ -1,0 +1,272 @@
+"""The object-centric neural field of TexPose (paper sec. 3.2, NeRF-W style heads).
+
+- :class:`PositionalEncoding`: ``[x, sin(2^k x), cos(2^k x)]``, k < n_freqs (NeRF).
+- :class:`GeometryMLP` h_sigma: PE(x) -> depth x width ReLU MLP with a skip
+  (input concatenated again before layer ``skip``) -> softplus density + feature.
+  Pretrained on CAD renders, then frozen.
+- ``pre_head``: throw-away radiance for pretraining (feature + PE(d) -> RGB).
+- :class:`StaticHead` h_c^s: feature + PE(d) + PE(x) + lighting code tau^a -> RGB.
+- :class:`TransientHead` h_c^t: feature + transient code tau^t -> RGB, density, beta.
+
+The paper/official sizes are geometry 8 x 256 (skip at 4), heads 3 x 256, codes
+48-d / 16-d, PE 10 / 4 frequencies. :class:`FieldConfig` keeps the structure and
+exposes width/depth; the CPU defaults here are narrower (128) for speed.
+
+Stable query API for baking::
+
+    field = load_texture_field("out/texture.pt", device="cpu")
+    rgb = field.query_static(points_m, view_dirs_m, lighting=None)  # (N, 3) in [0, 1]
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .frame import FieldFrame
+
+
+@dataclass
+class FieldConfig:
+    """Network sizes. Paper: geo 8x256 skip 4, heads 3x256, PE 10/4, codes 48/16."""
+
+    geo_depth: int = 8
+    geo_width: int = 128
+    geo_skip: int = 4
+    head_depth: int = 3
+    head_width: int = 128
+    xyz_freqs: int = 10
+    dir_freqs: int = 4
+    lighting_dim: int = 48
+    transient_dim: int = 16
+    beta_min: float = 0.05
+    # densities are softplus(raw) * density_scale (per field unit): the shell is only
+    # ~0.16 units thick, so a surface needs sigma ~30; the scale gets there in few steps
+    density_scale: float = 30.0
+    n_images: int = 0  # number of per-image codes (set by the texture trainer)
+
+
+class PositionalEncoding(nn.Module):
+    """(..., D) -> (..., D * (1 + 2 n_freqs)): identity, then sin/cos at 2^k (NeRF)."""
+
+    def __init__(self, n_freqs: int, include_input: bool = True):
+        super().__init__()
+        self.n_freqs = n_freqs
+        self.include_input = include_input
+        self.register_buffer("freqs", 2.0 ** torch.arange(n_freqs, dtype=torch.float32), persistent=False)
+
+    def out_dim(self, in_dim: int) -> int:
+        return in_dim * (int(self.include_input) + 2 * self.n_freqs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        xf = (x[..., None, :] * self.freqs[:, None]).flatten(-2)  # (..., n_freqs * D)
+        parts = [x] if self.include_input else []
+        return torch.cat(parts + [torch.sin(xf), torch.cos(xf)], dim=-1)
+
+
+def _mlp(in_dim: int, width: int, depth: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    d = in_dim
+    for _ in range(depth):
+        layers += [nn.Linear(d, width), nn.ReLU(inplace=True)]
+        d = width
+    return nn.Sequential(*layers)
+
+
+class GeometryMLP(nn.Module):
+    """h_sigma: PE(x) (N, Dx) -> density (N,) >= 0 and feature (N, width)."""
+
+    def __init__(self, in_dim: int, width: int = 256, depth: int = 8, skip: int = 4,
+                 density_scale: float = 1.0):
+        super().__init__()
+        self.density_scale = density_scale
+        self.skip = skip if 0 < skip < depth else -1
+        self.layers = nn.ModuleList()
+        d = in_dim
+        for i in range(depth):
+            if i == self.skip:
+                d += in_dim
+            self.layers.append(nn.Linear(d, width))
+            d = width
+        self.sigma = nn.Linear(width, 1)
+        nn.init.constant_(self.sigma.bias, -6.0)  # start (almost) empty
+        self.feature = nn.Linear(width, width)
+
+    def forward(self, x_enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = x_enc
+        for i, layer in enumerate(self.layers):
+            if i == self.skip:
+                h = torch.cat([h, x_enc], -1)
+            h = F.relu(layer(h))
+        return F.softplus(self.sigma(h)[..., 0]) * self.density_scale, self.feature(h)
+
+
+class StaticHead(nn.Module):
+    """h_c^s: [feature, PE(d), PE(x), tau^a] -> RGB in [0, 1]."""
+
+    def __init__(self, in_dim: int, width: int, depth: int):
+        super().__init__()
+        self.mlp = _mlp(in_dim, width, depth)
+        self.rgb = nn.Linear(width, 3)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.rgb(self.mlp(h)))
+
+
+class TransientHead(nn.Module):
+    """h_c^t: [feature, tau^t] -> RGB (sigmoid), density (softplus), beta (softplus)."""
+
+    def __init__(self, in_dim: int, width: int, depth: int, density_scale: float = 1.0):
+        super().__init__()
+        self.density_scale = density_scale
+        self.mlp = _mlp(in_dim, width, depth)
+        self.out = nn.Linear(width, 5)
+        with torch.no_grad():  # start with (almost) no transient matter
+            self.out.bias[3] = -4.0
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        o = self.out(self.mlp(h))
+        return (torch.sigmoid(o[..., :3]), F.softplus(o[..., 3]) * self.density_scale,
+                F.softplus(o[..., 4]))
+
+
+class TextureField(nn.Module):
+    """Geometry branch + pretraining head + static/transient texture heads.
+
+    All network inputs are in field units (see :mod:`texpose.texture.frame`);
+    :meth:`query_static` takes model-frame millimetres.
+    """
+
+    def __init__(self, cfg: FieldConfig, frame: FieldFrame):
+        super().__init__()
+        self.cfg = cfg
+        self.frame = frame
+        self.pe_x = PositionalEncoding(cfg.xyz_freqs)
+        self.pe_d = PositionalEncoding(cfg.dir_freqs)
+        dx, dd = self.pe_x.out_dim(3), self.pe_d.out_dim(3)
+        W = cfg.geo_width
+        self.geometry = GeometryMLP(dx, W, cfg.geo_depth, cfg.geo_skip, cfg.density_scale)
+        self.pre_head = nn.Sequential(nn.Linear(W + dd, W // 2), nn.ReLU(inplace=True), nn.Linear(W // 2, 3))
+        self.static = StaticHead(W + dd + dx + cfg.lighting_dim, cfg.head_width, cfg.head_depth)
+        self.transient = TransientHead(W + cfg.transient_dim, cfg.head_width, cfg.head_depth,
+                                       cfg.density_scale)
+        n = max(int(cfg.n_images), 1)
+        self.lighting = nn.Embedding(n, cfg.lighting_dim)
+        self.transient_codes = nn.Embedding(n, cfg.transient_dim)
+        nn.init.normal_(self.lighting.weight, std=0.01)
+        nn.init.normal_(self.transient_codes.weight, std=0.01)
+
+    # ---------------------------------------------------------------- branches
+    def geometry_at(self, x_f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x_f (N, 3) -> density (N,), feature (N, W), PE(x) (N, Dx)."""
+        enc = self.pe_x(x_f)
+        sigma, feat = self.geometry(enc)
+        return sigma, feat, enc
+
+    def pretrain_rgb(self, feat: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.pre_head(torch.cat([feat, self.pe_d(d)], -1)))
+
+    def static_rgb(self, feat: torch.Tensor, x_enc: torch.Tensor, d: torch.Tensor,
+                   light: torch.Tensor) -> torch.Tensor:
+        """light (N, lighting_dim) or (lighting_dim,) -> RGB (N, 3)."""
+        light = light.expand(feat.shape[0], -1) if light.dim() == 1 else light
+        return self.static(torch.cat([feat, self.pe_d(d), x_enc, light.to(feat.dtype)], -1))
+
+    def transient_out(self, feat: torch.Tensor, code: torch.Tensor):
+        code = code.expand(feat.shape[0], -1) if code.dim() == 1 else code
+        return self.transient(torch.cat([feat, code.to(feat.dtype)], -1))
+
+    def lighting_code(self, lighting: str | int | None = None) -> torch.Tensor:
+        """Code (lighting_dim,): None/'mean' = mean over training images, 'zero', or an index."""
+        w = self.lighting.weight
+        if lighting is None or lighting == "mean":
+            return w.mean(0)
+        if lighting == "zero":
+            return torch.zeros_like(w[0])
+        if isinstance(lighting, (int, np.integer)):
+            if not 0 <= int(lighting) < w.shape[0]:
+                raise ValueError(f"lighting index {lighting} out of range 0..{w.shape[0] - 1}")
+            return w[int(lighting)]
+        raise ValueError(f"lighting must be None, 'mean', 'zero' or an image index, got {lighting!r}")
+
+    def texture_params(self) -> list[nn.Parameter]:
+        return list(self.static.parameters()) + list(self.transient.parameters())
+
+    def embedding_params(self) -> list[nn.Parameter]:
+        return [self.lighting.weight, self.transient_codes.weight]
+
+    def freeze_geometry(self) -> None:
+        for p in list(self.geometry.parameters()) + list(self.pre_head.parameters()):
+            p.requires_grad_(False)
+
+    # ---------------------------------------------------------------- baking API
+    @torch.no_grad()
+    def query_static(self, points_m, view_dirs_m, lighting: str | int | None = None,
+                     chunk: int = 65536):
+        """Static colour at model-frame points.
+
+        points_m (N, 3) mm in the CAD model frame; view_dirs_m (N, 3) unit directions
+        *from the camera towards the point*, in the model frame; lighting: None or
+        'mean' (mean training code, default), 'zero', or a training-image index.
+        Returns (N, 3) float RGB in [0, 1]: numpy float32 for numpy input, else a tensor.
+        """
+        as_numpy = not isinstance(points_m, torch.Tensor)
+        dev = next(self.parameters()).device
+        p = torch.as_tensor(np.asarray(points_m) if as_numpy else points_m, dtype=torch.float32, device=dev)
+        d = torch.as_tensor(np.asarray(view_dirs_m) if as_numpy else view_dirs_m, dtype=torch.float32,
+                            device=dev)
+        if p.shape != d.shape or p.dim() != 2 or p.shape[1] != 3:
+            raise ValueError(f"points_m and view_dirs_m must both be (N, 3), got {tuple(p.shape)} "
+                             f"and {tuple(d.shape)}")
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        light = self.lighting_code(lighting)
+        out = []
+        was_training = self.training
+        self.eval()
+        for i in range(0, p.shape[0], chunk):
+            _, feat, enc = self.geometry_at(self.frame.to_field(p[i:i + chunk]))
+            out.append(self.static_rgb(feat, enc, d[i:i + chunk], light))
+        self.train(was_training)
+        rgb = torch.cat(out) if out else torch.zeros((0, 3), device=dev)
+        return rgb.cpu().numpy().astype(np.float32) if as_numpy else rgb
+
+    # ---------------------------------------------------------------- persistence
+    def state(self) -> dict:
+        """Everything needed to rebuild the field (goes into checkpoints)."""
+        return {"field_config": asdict(self.cfg),
+                "frame": {"center_mm": list(self.frame.center_mm), "radius_mm": self.frame.radius_mm,
+                          "half_extent_mm": list(self.frame.half_extent_mm or [self.frame.radius_mm] * 3)},
+                "field": self.state_dict()}
+
+
+def build_field(state: dict, device: str | torch.device = "cpu") -> TextureField:
+    """Rebuild a field from :meth:`TextureField.state` (or a checkpoint holding one)."""
+    try:
+        cfg = FieldConfig(**state["field_config"])
+        fr = state["frame"]
+        frame = FieldFrame(tuple(fr["center_mm"]), float(fr["radius_mm"]), tuple(fr["half_extent_mm"]))
+        field = TextureField(cfg, frame)
+        field.load_state_dict(state["field"])
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"not a texpose texture-field state ({type(e).__name__}: {e})") from e
+    return field.to(device)
+
+
+def load_texture_field(path: str | Path, device: str | torch.device = "cpu") -> TextureField:
+    """Load a trained field (a pretraining or texture checkpoint) in eval mode."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: texture checkpoint not found")
+    try:
+        state = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:
+        raise ValueError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from e
+    try:
+        field = build_field(state, device)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    return field.eval()

@@ -1,0 +1,150 @@
+"""Rays from embree G-buffers and rendering of a field along them.
+
+A :class:`RayBatch` holds model-frame rays (mm, unit camera-z directions) and the
+CAD hit at the pose they were cast with; :func:`render_rays` samples them with the
+shell sampler (or densely) and composites the chosen branch of the field.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..geometry.camera import pixel_rays
+from ..geometry.raycast import GBuffer, MeshRaycaster
+from .field import TextureField
+from .sampler import SamplerConfig, dense_samples, shell_samples
+from .volume import Composite, composite
+
+
+@dataclass
+class RayBatch:
+    """o_m, d_m (R, 3) float32 model mm; t_hit (R,) CAD depth (0 where ~hit); hit (R,) bool."""
+
+    o_m: torch.Tensor
+    d_m: torch.Tensor
+    t_hit: torch.Tensor
+    hit: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.o_m.shape[0]
+
+    def to(self, device) -> "RayBatch":
+        return RayBatch(self.o_m.to(device), self.d_m.to(device), self.t_hit.to(device), self.hit.to(device))
+
+    def __getitem__(self, idx) -> "RayBatch":
+        return RayBatch(self.o_m[idx], self.d_m[idx], self.t_hit[idx], self.hit[idx])
+
+    @staticmethod
+    def cat(batches: list["RayBatch"]) -> "RayBatch":
+        return RayBatch(*(torch.cat([getattr(b, k) for b in batches]) for k in ("o_m", "d_m", "t_hit", "hit")))
+
+
+def rays_from_gbuffer(gb: GBuffer, T_m2c: np.ndarray, cam_K: np.ndarray) -> RayBatch:
+    """Rays through every pixel centre of a G-buffer (H, W), row-major."""
+    H, W = gb.hit.shape
+    o, d = pixel_rays(cam_K, H, W, T_m2c)
+    return RayBatch(torch.from_numpy(o).float(), torch.from_numpy(d).float(),
+                    torch.from_numpy(gb.depth.reshape(-1)).float(), torch.from_numpy(gb.hit.reshape(-1)))
+
+
+def cast(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
+         with_color: bool = True) -> tuple[RayBatch, GBuffer]:
+    """Ray cast the CAD at T_m2c and return the rays with their hits and the G-buffer."""
+    gb = caster.render(T_m2c, cam_K, height, width, with_color=with_color)
+    return rays_from_gbuffer(gb, T_m2c, cam_K), gb
+
+
+def autocast_ctx(device: torch.device | str, enabled: bool):
+    """bf16 autocast (CPU with AMX / CUDA) or nothing."""
+    if not enabled:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+
+
+@dataclass
+class RenderOut:
+    """full: static + transient composite (texture mode) or the branch composite;
+    static: static-only composite (texture/static mode); sigma_t: transient density (R, S)."""
+
+    full: Composite
+    static: Composite | None = None
+    sigma_t: torch.Tensor | None = None
+
+
+def sample_rays(field: TextureField, rays: RayBatch, sampler: SamplerConfig,
+                generator: torch.Generator | None = None, dense: int = 0):
+    """-> x_f (R, S, 3) field units, view dirs (R, S, 3) unit, t (R, S) mm, delta (R, S) field units."""
+    lo, hi = field.frame.box_mm(sampler.box_scale)
+    lo = torch.tensor(lo, dtype=rays.o_m.dtype, device=rays.o_m.device)
+    hi = torch.tensor(hi, dtype=rays.o_m.dtype, device=rays.o_m.device)
+    if dense > 0:
+        t, dt = dense_samples(rays.o_m, rays.d_m, lo, hi, dense, generator)
+    else:
+        t, dt = shell_samples(rays.o_m, rays.d_m, rays.t_hit, rays.hit, lo, hi, sampler,
+                              field.frame.radius_mm, generator)
+    dn = rays.d_m.norm(dim=-1, keepdim=True)
+    x_m = rays.o_m[:, None] + t[..., None] * rays.d_m[:, None]
+    x_f = field.frame.to_field(x_m)
+    delta = field.frame.length_to_field(dt * dn)
+    dirs = (rays.d_m / dn)[:, None].expand_as(x_m)
+    return x_f, dirs, t, delta
+
+
+def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: SamplerConfig,
+                light: torch.Tensor | None = None, transient: torch.Tensor | None = None,
+                generator: torch.Generator | None = None, dense: int = 0,
+                bf16: bool = False) -> RenderOut:
+    """Render rays with the field.
+
+    mode 'pretrain' (geometry + throw-away head), 'static' (static head with ``light``
+    (R, Dl) or (Dl,)), or 'texture' (static + transient, per-ray codes ``light`` and
+    ``transient`` (R, D)). ``dense`` > 0 uses that many stratified samples through
+    the box instead of the shell sampler (reference).
+    """
+    x_f, dirs, t, delta = sample_rays(field, rays, sampler, generator, dense)
+    R, S = t.shape
+    xf, df = x_f.reshape(-1, 3), dirs.reshape(-1, 3)
+    geo_frozen = not any(p.requires_grad for p in field.geometry.parameters())
+    dev = x_f.device
+    with autocast_ctx(dev, bf16):
+        with torch.no_grad() if geo_frozen else contextlib.nullcontext():
+            sigma, feat, enc = field.geometry_at(xf)
+        sigma = sigma.float().reshape(R, S)
+        if mode == "pretrain":
+            rgb = field.pretrain_rgb(feat, df).float().reshape(R, S, 3)
+            return RenderOut(composite(sigma, rgb, delta, t))
+        if light is None:
+            light = field.lighting_code(None)
+        rep = (lambda c: c if c.dim() == 1 else c.repeat_interleave(S, 0))
+        rgb_s = field.static_rgb(feat, enc, df, rep(light)).float().reshape(R, S, 3)
+        stat = composite(sigma, rgb_s, delta, t)
+        if mode == "static":
+            return RenderOut(stat, stat)
+        if mode != "texture":
+            raise ValueError(f"unknown render mode {mode!r}")
+        if transient is None:
+            raise ValueError("texture mode needs per-ray transient codes")
+        rgb_t, sig_t, beta_t = field.transient_out(feat, rep(transient))
+        rgb_t = rgb_t.float().reshape(R, S, 3)
+        sig_t, beta_t = sig_t.float().reshape(R, S), beta_t.float().reshape(R, S)
+    full = composite(sigma, rgb_s, delta, t, sig_t, rgb_t, beta_t, field.cfg.beta_min)
+    return RenderOut(full, stat, sig_t)
+
+
+@torch.no_grad()
+def render_rays_chunked(field: TextureField, rays: RayBatch, mode: str, sampler: SamplerConfig,
+                        light: torch.Tensor | None = None, chunk: int = 16384, dense: int = 0,
+                        bf16: bool = False) -> Composite:
+    """Evaluation rendering in chunks (no gradients, midpoint samples)."""
+    outs = []
+    for i in range(0, len(rays), chunk):
+        r = render_rays(field, rays[i:i + chunk], mode, sampler, light=light, dense=dense, bf16=bf16)
+        outs.append(r.full)
+    if not outs:
+        z = torch.zeros(0)
+        return Composite(torch.zeros(0, 3), z, z, None, torch.zeros(0, 1))
+    return Composite(torch.cat([o.rgb for o in outs]), torch.cat([o.opacity for o in outs]),
+                     torch.cat([o.depth for o in outs]), None, torch.zeros(0, 1))

@@ -1,0 +1,358 @@
+"""Geometric pretraining and texture learning (paper sec. 3.2), with checkpoints and resume.
+
+Stage 1 :func:`pretrain_geometry`: h_sigma + throw-away radiance on exact CAD views
+(E_pre), shell sampler with extra samples in front of the surface to teach empty space.
+Stage 2 :class:`TextureTrainer`: geometry frozen (coordinate frame and shape stay the
+CAD's), static + transient heads and per-image codes learned from real patches at the
+*initial pose estimates* with E_tex = E_rec + lambda_adv E_adv + lambda_reg E_reg.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..data.io import atomic_path
+from ..geometry.mesh import Mesh
+from ..runinfo import write_run_info
+from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
+from .field import FieldConfig, TextureField, build_field
+from .frame import FieldFrame
+from .losses import PatchDiscriminator, d_loss, g_adv_loss, pretrain_loss, rec_loss, reg_loss
+from .rays import autocast_ctx, render_rays
+from .sampler import SamplerConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PretrainConfig:
+    """E_pre training on synthetic CAD views (official: 50k iterations, Adam 5e-4)."""
+
+    iters: int = 1500
+    rays: int = 1024
+    lr: float = 1e-3  # official 5e-4 over 50k iterations; the CPU schedule is short
+    lr_end: float = 2e-4
+    n_views: int = 64
+    view_size: int = 64
+    lambda_mask: float = 1.0  # official 0.1; stronger for the short CPU schedule
+    lambda_depth: float = 1.0  # official 0.1
+    lambda_free: float = 1.0  # not in the paper: empty space in front of the CAD surface
+    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(n_shell=8, n_front=8))
+    field: FieldConfig = field(default_factory=FieldConfig)
+    bf16: bool = False
+    device: str = "cpu"
+    seed: int = 0
+    progress: bool = True
+
+
+@dataclass
+class TextureConfig:
+    """E_tex training on real patches (official: 8 x 16x16 patches, Adam 1e-3 -> 1e-4)."""
+
+    iters: int = 1000
+    batch_images: int = 8
+    patch: int = 16
+    lr: float = 1e-3  # official; 5e-3 learned faster on toy data but made the static head collapse on LM-O
+    lr_end: float = 1e-4
+    scale_min_start: float = 0.8
+    scale_min_end: float = 0.25
+    scale_anneal_iters: int | None = None  # None: half of iters (official ~7k of 138k)
+    use_adv: bool = True
+    use_reg: bool = True
+    lambda_adv: float = 0.1
+    lambda_reg: float = 0.01
+    lambda_fg: float = 5.0
+    lambda_transient: float = 0.01
+    r1_gamma: float = 10.0
+    d_lr: float = 1e-4
+    vgg19_weights: str | None = None
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    bf16: bool = False
+    device: str = "cpu"
+    seed: int = 0
+    ckpt_every: int = 250
+    progress: bool = True
+
+
+def _adam(params, lr: float):
+    try:  # fused Adam is much faster for the embedding tables on CPU
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def _exp_decay(opt, lr0: float, lr1: float, iters: int, warmup: int = 0):
+    """lr0 -> lr1 exponentially over ``iters``, after a linear warm-up of ``warmup`` steps."""
+    g = (lr1 / lr0) ** (1.0 / max(iters, 1))
+    return torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda it: g ** min(it, iters) * (min(1.0, (it + 1) / warmup) if warmup > 0 else 1.0))
+
+
+def write_loss_curves(path: str | Path, history: dict[str, list[float]], title: str = "") -> None:
+    """Loss terms vs iteration as a PNG (matplotlib Agg), written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [k for k in history if k not in ("iter", "time") and len(history[k])]
+    n = max(len(keys), 1)
+    cols = min(n, 4)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    it = np.asarray(history.get("iter", []))
+    for ax, k in zip(axes.flat, keys):
+        y = np.asarray(history[k], dtype=np.float64)
+        x = it[:len(y)] if len(it) >= len(y) else np.arange(len(y))
+        ax.plot(x, y, lw=0.6, alpha=0.4)
+        if len(y) > 10:
+            w = max(len(y) // 30, 2)
+            ax.plot(x[w - 1:], np.convolve(y, np.ones(w) / w, mode="valid"), lw=1.2)
+        ax.set_title(k, fontsize=9)
+        if (y > 0).all():
+            ax.set_yscale("log")
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+def _save(path: Path, obj: dict) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+
+
+# ---------------------------------------------------------------- stage 1
+def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | None = None,
+                      pool: SyntheticRays | None = None, resume: bool = True) -> TextureField:
+    """Train h_sigma (+ throw-away head) on exact CAD views. Writes ``OUT/pretrain.pt``.
+
+    ``pool`` replaces the ray-cast views, e.g. by
+    :func:`texpose.texture.data.synthetic_views_from_bop` on a Blender-rendered scene.
+    """
+    dev = torch.device(cfg.device)
+    out = Path(out_dir) if out_dir is not None else None
+    ckpt = out / "pretrain.pt" if out is not None else None
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if pool is None:
+        pool = synthetic_views(mesh, cfg.n_views, cfg.view_size, rng, box_scale=cfg.sampler.box_scale)
+    pool = pool.to(dev)
+    with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
+        torch.manual_seed(cfg.seed)
+        fld = TextureField(cfg.field, FieldFrame.from_mesh(mesh)).to(dev)
+    opt = _adam([p for n, p in fld.named_parameters() if n.startswith(("geometry", "pre_head"))], cfg.lr)
+    sched = _exp_decay(opt, cfg.lr, cfg.lr_end, cfg.iters)
+    hist: dict[str, list[float]] = {"iter": [], "total": [], "rgb": [], "mask": [], "depth": [], "free": []}
+    start = 0
+    if resume and ckpt is not None and ckpt.is_file():
+        st = torch.load(ckpt, map_location=dev, weights_only=False)
+        fld.load_state_dict(st["field"])
+        if st.get("opt") is not None:
+            opt.load_state_dict(st["opt"])
+            sched.load_state_dict(st["sched"])
+        gen.set_state(st["gen"])
+        hist, start = st["history"], st["iteration"]
+        log.info("pretraining resumed at iteration %d from %s", start, ckpt)
+    if out is not None:
+        write_run_info(out, "pretrain_texture", cfg, cfg.seed)
+    from tqdm import tqdm
+
+    bar = tqdm(range(start, cfg.iters), desc="pretrain geometry", disable=not cfg.progress)
+    for it in bar:
+        b = pool.sample(cfg.rays, gen)
+        r = render_rays(fld, b.rays, "pretrain", cfg.sampler, generator=gen, bf16=cfg.bf16).full
+        nf = cfg.sampler.n_front
+        fw = r.weights[:, :nf].sum(-1) if nf > 0 else None
+        # random background behind the rendered colour: a colour head cannot make up for
+        # missing opacity (otherwise colour and density co-adapt into a soft surface)
+        bg = torch.rand((len(b), 3), generator=gen).to(dev)
+        rgb = r.rgb + (1.0 - r.opacity[:, None]) * bg
+        L = pretrain_loss(rgb, r.opacity, r.depth, b.rgb, b.mask, b.rgb_valid, b.depth,
+                          cfg.lambda_mask, cfg.lambda_depth, fw, cfg.lambda_free)
+        opt.zero_grad(set_to_none=True)
+        L["total"].backward()
+        opt.step()
+        sched.step()
+        hist["iter"].append(it)
+        for k in ("total", "rgb", "mask", "depth", "free"):
+            hist[k].append(float(L[k].detach()))
+        if it % 10 == 0:
+            bar.set_postfix({k: f"{hist[k][-1]:.4f}" for k in ("rgb", "mask", "depth")})
+    state = {**fld.state(), "opt": opt.state_dict(), "sched": sched.state_dict(), "gen": gen.get_state(),
+             "history": hist, "iteration": cfg.iters, "stage": "pretrain"}
+    if ckpt is not None:
+        _save(ckpt, state)
+        write_loss_curves(out / "pretrain_losses.png", hist, "geometric pretraining (E_pre)")
+    fld.history = hist  # type: ignore[attr-defined]
+    return fld
+
+
+# ---------------------------------------------------------------- stage 2
+def texture_field_from_pretrained(pre: TextureField, n_images: int) -> TextureField:
+    """A new field with n_images codes, the pretrained geometry (frozen) and fresh heads."""
+    cfg = FieldConfig(**{**pre.cfg.__dict__, "n_images": n_images})
+    fld = TextureField(cfg, pre.frame)
+    sd = {k: v for k, v in pre.state_dict().items() if k.startswith(("geometry.", "pre_head."))}
+    missing = fld.load_state_dict(sd, strict=False)
+    assert not missing.unexpected_keys
+    fld.freeze_geometry()
+    return fld.to(next(pre.parameters()).device)
+
+
+class TextureTrainer:
+    """Texture learning on a :class:`TextureDataset` from a pretrained field.
+
+    Writes into ``out_dir``: ``texture.pt`` (checkpoint, resumable; loadable with
+    :func:`texpose.texture.field.load_texture_field`), ``texture_losses.png``,
+    ``run_info_learn_texture.json``.
+    """
+
+    def __init__(self, pretrained: TextureField, dataset: TextureDataset, cfg: TextureConfig,
+                 out_dir: str | Path | None = None):
+        self.cfg = cfg
+        self.ds = dataset
+        self.dev = torch.device(cfg.device)
+        self.out = Path(out_dir) if out_dir is not None else None
+        with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
+            torch.manual_seed(cfg.seed)
+            self.field = texture_field_from_pretrained(pretrained.to(self.dev), len(dataset)).to(self.dev)
+            self.D = PatchDiscriminator(9, 64, cfg.patch).to(self.dev) if cfg.use_adv else None
+        self.opt = _adam(self.field.texture_params() + self.field.embedding_params(), cfg.lr)
+        self.sched = _exp_decay(self.opt, cfg.lr, cfg.lr_end, cfg.iters, warmup=0)
+        self.d_opt = self.vgg = None
+        if cfg.use_adv:
+            self.d_opt = torch.optim.RMSprop(self.D.parameters(), lr=cfg.d_lr)
+        if cfg.use_reg:
+            from .vgg import load_vgg_features
+            self.vgg = load_vgg_features(cfg.vgg19_weights).to(self.dev)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.iteration = 0
+        self.history: dict[str, list[float]] = {"iter": [], "time": []}
+
+    # ------------------------------------------------------------ checkpoints
+    @property
+    def ckpt_path(self) -> Path | None:
+        return self.out / "texture.pt" if self.out is not None else None
+
+    def save(self) -> None:
+        if self.ckpt_path is None:
+            return
+        st = {**self.field.state(), "stage": "texture", "iteration": self.iteration,
+              "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
+              "D": self.D.state_dict() if self.D is not None else None,
+              "d_opt": self.d_opt.state_dict() if self.d_opt is not None else None,
+              "rng": self.rng.bit_generator.state, "gen": self.gen.get_state(),
+              "history": self.history, "im_ids": [v.im_id for v in self.ds.views]}
+        _save(self.ckpt_path, st)
+
+    def try_resume(self) -> bool:
+        p = self.ckpt_path
+        if p is None or not p.is_file():
+            return False
+        st = torch.load(p, map_location=self.dev, weights_only=False)
+        if st.get("im_ids") != [v.im_id for v in self.ds.views]:
+            raise ValueError(f"{p}: checkpoint was trained on other images; use another output folder")
+        self.field.load_state_dict(st["field"])
+        self.opt.load_state_dict(st["opt"])
+        self.sched.load_state_dict(st["sched"])
+        if self.D is not None and st.get("D") is not None:
+            self.D.load_state_dict(st["D"])
+            self.d_opt.load_state_dict(st["d_opt"])
+        self.rng.bit_generator.state = st["rng"]
+        self.gen.set_state(st["gen"])
+        self.history, self.iteration = st["history"], st["iteration"]
+        log.info("texture learning resumed at iteration %d from %s", self.iteration, p)
+        return True
+
+    # ------------------------------------------------------------ training
+    def scale_min(self, it: int) -> float:
+        c = self.cfg
+        n = c.scale_anneal_iters if c.scale_anneal_iters is not None else max(c.iters // 2, 1)
+        a = min(it / max(n, 1), 1.0)
+        return c.scale_min_start + a * (c.scale_min_end - c.scale_min_start)
+
+    def step(self) -> dict[str, float]:
+        c, f = self.cfg, self.field
+        B, P = c.batch_images, c.patch
+        idx = self.rng.choice(len(self.ds), B, replace=len(self.ds) < B)
+        b: PatchBatch = self.ds.sample_patches(idx, P, self.scale_min(self.iteration), self.rng).to(self.dev)
+        rep = P * P
+        light = f.lighting(b.view).repeat_interleave(rep, 0)
+        trans = f.transient_codes(b.view).repeat_interleave(rep, 0)
+        out = render_rays(f, b.rays, "texture", c.sampler, light, trans, generator=self.gen, bf16=c.bf16)
+        gt = b.rgb.permute(0, 2, 3, 1).reshape(-1, 3)
+        m = b.mask.reshape(-1) > 0.5
+        L = rec_loss(out.full.rgb, out.full.beta, out.sigma_t, gt, m, c.lambda_transient)
+        total = L["total"]
+        logs = {k: float(v.detach()) for k, v in L.items()}
+        P_img = out.static.rgb.reshape(B, P, P, 3).permute(0, 3, 1, 2)
+        cond = torch.cat([b.nocs, b.normal], 1)
+        if self.D is not None:
+            # paper's eq.: D sees the real patch masked by M and the rendered patch on black
+            real = torch.cat([b.mask * b.rgb, cond], 1)
+            fake = torch.cat([P_img, cond], 1)
+            ld, r1 = d_loss(self.D, real, fake, c.r1_gamma)  # fp32: R1 needs double backward
+            self.d_opt.zero_grad(set_to_none=True)
+            ld.backward()
+            self.d_opt.step()
+            self.D.requires_grad_(False)
+            lg = g_adv_loss(self.D, fake)
+            self.D.requires_grad_(True)
+            total = total + c.lambda_adv * lg
+            logs.update({"adv_g": float(lg.detach()), "adv_d": float(ld.detach()), "r1": float(r1)})
+        if self.vgg is not None:
+            with autocast_ctx(self.dev, c.bf16):
+                lr_ = reg_loss(self.vgg, P_img, b.rgb, b.rgb_syn, b.mask, b.mask_syn, c.lambda_fg)
+            total = total + c.lambda_reg * lr_
+            logs["reg"] = float(lr_.detach())
+        self.opt.zero_grad(set_to_none=True)
+        total.backward()
+        self.opt.step()
+        self.sched.step()
+        logs["total"] = float(total.detach())
+        return logs
+
+    def train(self, resume: bool = True, callback=None, callback_every: int = 0) -> dict[str, list[float]]:
+        """Run to ``cfg.iters``; ``callback(trainer)`` every ``callback_every`` iterations."""
+        from tqdm import tqdm
+
+        if resume:
+            self.try_resume()
+        if self.out is not None:
+            write_run_info(self.out, "learn_texture", self.cfg, self.cfg.seed,
+                           extra={"im_ids": [v.im_id for v in self.ds.views]})
+        bar = tqdm(range(self.iteration, self.cfg.iters), desc="learn texture", disable=not self.cfg.progress)
+        t0 = time.perf_counter()
+        for it in bar:
+            logs = self.step()
+            self.iteration = it + 1
+            self.history["iter"].append(it)
+            self.history["time"].append(time.perf_counter() - t0)
+            for k, v in logs.items():
+                self.history.setdefault(k, []).append(v)
+            if it % 10 == 0:
+                bar.set_postfix({k: f"{logs[k]:.3g}" for k in ("mse", "rec", "adv_g", "reg") if k in logs})
+            if self.cfg.ckpt_every and self.iteration % self.cfg.ckpt_every == 0:
+                self.save()
+            if callback is not None and callback_every and self.iteration % callback_every == 0:
+                callback(self)
+        self.save()
+        if self.out is not None:
+            write_loss_curves(self.out / "texture_losses.png", self.history, "texture learning (E_tex)")
+        return self.history
+
+
+def load_pretrained(path: str | Path, device: str = "cpu") -> TextureField:
+    st = torch.load(path, map_location=device, weights_only=False)
+    return build_field(st, device)
