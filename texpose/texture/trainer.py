@@ -120,7 +120,8 @@ def write_loss_curves(path: str | Path, history: dict[str, list[float]], title: 
     for ax in list(axes.flat)[len(keys):]:
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # fixed margins: tight_layout on log axes took ~10 s per figure here
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.1, top=0.85, wspace=0.35, hspace=0.6)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
