@@ -116,6 +116,15 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
     return Rotation.random(random_state=rng).as_matrix()
 
 
+def _primitive(rng: np.random.Generator, shapes: list, pos: np.ndarray, size: float, occluder: bool) -> dict:
+    """A randomly rotated primitive (distractor or occluder) at ``pos`` with random PBR material."""
+    T = np.eye(4)
+    T[:3, :3] = _random_rotation(rng)
+    T[:3, 3] = pos
+    return {"shape": shapes[int(rng.integers(len(shapes)))], "T": T.tolist(), "size_mm": size,
+            "occluder": occluder, **_pbr(rng)}
+
+
 def _pbr(rng: np.random.Generator) -> dict:
     return {"color": [float(x) for x in rng.uniform(0.05, 0.95, 3)],
             "roughness": float(rng.uniform(0.1, 1.0)), "metallic": float(rng.uniform(0.0, 0.5))}
@@ -247,11 +256,7 @@ def _room(params: dict, ctx: RecipeContext, rng, hdris, images) -> dict:
         else:
             continue
         spheres.append((pos, size * 0.87))
-        T = np.eye(4)
-        T[:3, :3] = _random_rotation(rng)
-        T[:3, 3] = pos
-        distractors.append({"shape": params["shapes"][int(rng.integers(len(params["shapes"])))],
-                            "T": T.tolist(), "size_mm": size, "occluder": False, **_pbr(rng)})
+        distractors.append(_primitive(rng, params["shapes"], pos, size, occluder=False))
     # occluders between the camera and the target, offset sideways so they cover part of it
     view = c0 - ctx.cam_pos
     depth = float(np.linalg.norm(view))
@@ -267,11 +272,7 @@ def _room(params: dict, ctx: RecipeContext, rng, hdris, images) -> dict:
         if any(np.linalg.norm(pos - c) <= r + size * 0.87 for c, r in spheres) or f * depth < size:
             continue
         spheres.append((pos, size * 0.87))
-        T = np.eye(4)
-        T[:3, :3] = _random_rotation(rng)
-        T[:3, 3] = pos
-        distractors.append({"shape": params["shapes"][int(rng.integers(len(params["shapes"])))],
-                            "T": T.tolist(), "size_mm": size, "occluder": True, **_pbr(rng)})
+        distractors.append(_primitive(rng, params["shapes"], pos, size, occluder=True))
     world = {"kind": "hdri", "path": _pick_hdri(rng, hdris), "strength": _u(rng, params["hdri_strength"]),
              "rotation_deg": float(rng.uniform(0, 360))} if hdris else {"kind": "uniform", "strength": 0.2}
     lights = []
