@@ -165,7 +165,7 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
     bcaster = MeshRaycaster(baked)
     rng = np.random.default_rng(cfg.seed)
     pick = sorted(rng.choice(len(ds), min(cfg.preview_views, len(ds)), replace=False))
-    psnr = {"cad": [], "field": [], "baked": []}
+    psnr = {"cad": [], "field": [], "baked": [], "baked_vs_field": []}
     rows = []
     for k, v in enumerate(ds.views):
         S = ds.crop_size
@@ -179,6 +179,8 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
         if k in pick:
             fr = render_view(field, ds.caster, v.T_m2c, v.cam_K, 0, 0, crop=v.crop, lighting=cfg.lighting)
             psnr["field"].append(masked_psnr(fr.rgb, v.rgb, m))
+            # the bake itself: atlas render against the field's own volume render
+            psnr["baked_vs_field"].append(masked_psnr(b_rgb, fr.rgb, m & (fr.mask > 0.5)))
             rows.append([v.rgb, cad_rgb, fr.rgb, b_rgb])
     if rows:
         write_image(out / "preview_real_cad_field_baked.png", image_grid(rows))
@@ -187,7 +189,8 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
         "masks": cfg.masks or "CAD silhouette at the initial pose", "n_views": len(ds),
         "atlas_resolution": int(res.baked.textured.texture.shape[0]),
         "psnr_train_views_db": {k: float(np.mean(v)) if v else None for k, v in psnr.items()},
-        "psnr_note": "masked PSNR against the real training crops at the initial poses (not held out)",
+        "psnr_note": "masked PSNR against the real training crops at the initial poses (not held out); "
+                     "baked_vs_field: unlit render of the baked atlas against the field's volume render",
         "bake_timings_s": res.timings, "bake_stats": res.stats,
         "files": {k: [str(p) for p in v] for k, v in res.files.items()},
         "total_seconds": time.perf_counter() - t_start, "config": to_jsonable(cfg),
