@@ -180,7 +180,9 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
             fr = render_view(field, ds.caster, v.T_m2c, v.cam_K, 0, 0, crop=v.crop, lighting=cfg.lighting)
             psnr["field"].append(masked_psnr(fr.rgb, v.rgb, m))
             # the bake itself: atlas render against the field's own volume render
-            psnr["baked_vs_field"].append(masked_psnr(b_rgb, fr.rgb, m & (fr.mask > 0.5)))
+            mf = m & (fr.mask > 0.5)
+            if mf.sum() >= 20:  # an untrained field can be transparent
+                psnr["baked_vs_field"].append(masked_psnr(b_rgb, fr.rgb, mf))
             rows.append([v.rgb, cad_rgb, fr.rgb, b_rgb])
     if rows:
         write_image(out / "preview_real_cad_field_baked.png", image_grid(rows))
