@@ -13,14 +13,14 @@ from texpose.geometry.mesh import sample_texture
 
 from .helpers import analytic_field, psnr
 
-HELPER = Path(__file__).with_name("_blender_import.py")
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _blender_view(kind: str, path: Path, tmp_path: Path) -> dict:
     out = tmp_path / f"{kind}.npz"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(HELPER), kind, str(path), str(out)], capture_output=True, text=True,
-                          timeout=120, env=env)
+    proc = subprocess.run([sys.executable, "-m", "texpose.render.blender.import_check", kind, str(path), str(out)],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     with np.load(out) as d:
         return {k: d[k] for k in d.files}
@@ -73,8 +73,9 @@ def test_blender_render_matches_field(baked_sphere, tmp_path):
     np.savez(tmp_path / "pose.npz", T_m2c=T, cam_K=K, height=H, width=W)
     png = tmp_path / "render.png"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(HELPER.with_name("_blender_render.py")), str(out / "obj_000003.obj"),
-                           str(tmp_path / "pose.npz"), str(png)], capture_output=True, text=True, timeout=180, env=env)
+    proc = subprocess.run([sys.executable, "-m", "texpose.render.blender.emission_render", str(out / "obj_000003.obj"),
+                           str(tmp_path / "pose.npz"), str(png)], capture_output=True, text=True, timeout=180, env=env,
+                          cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     img = cv2.cvtColor(cv2.imread(str(png), cv2.IMREAD_UNCHANGED), cv2.COLOR_BGRA2RGBA)
     gb = MeshRaycaster(res.baked.textured.to_mesh()).render(T, K, H, W)

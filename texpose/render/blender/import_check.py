@@ -1,7 +1,7 @@
 """Import a baked OBJ or GLB with bpy and dump what Blender sees (run as a child
 process so bpy's global state stays out of pytest).
 
-Usage: python _blender_import.py obj|glb FILE OUT.npz
+Usage: python -m texpose.render.blender.import_check obj|glb FILE OUT.npz
 OUT holds loop_xyz (L, 3) world coordinates of each face corner, loop_uv (L, 2),
 image (H, W, 4) float pixels as Blender stores them (row 0 at the bottom),
 image_name, and the material's roughness / metallic.

@@ -2,7 +2,7 @@
 texture as pure emission (no lighting), so the image holds the texture colour seen
 through each pixel centre. Runs as a child process (bpy state stays out of pytest).
 
-Usage: python _blender_render.py FILE.obj POSE.npz OUT.png
+Usage: python -m texpose.render.blender.emission_render FILE.obj POSE.npz OUT.png
 POSE holds T_m2c (4, 4) mm, cam_K (3, 3), height, width.
 """
 import sys
