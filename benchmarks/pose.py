@@ -40,7 +40,7 @@ def main(argv=None) -> int:
                     help="training rotations: upper hemisphere over the model's xy plane (LineMOD / BOP PBR "
                          "convention) or uniform SO(3)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="/tmp/texpose_pose_bench")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "runs" / "bench_pose"))
     ap.add_argument("--dataset", default=str(LMO))
     args = ap.parse_args(argv)
 

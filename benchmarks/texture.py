@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-test", type=int, default=0, help="cap on test images (0 = all)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="/tmp/texpose_texture_bench")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "runs" / "bench_texture"))
     ap.add_argument("--figures", default=None, help="write a comparison grid PNG here per object")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
