@@ -142,11 +142,13 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
     masks = _load_masks(cfg, im_ids, index) if cfg.masks else None
     if masks is not None:
         im_ids = [im for im in im_ids if im in masks]
-    ds = TextureDataset.from_bop(cfg.dataset, cfg.scene_id, cfg.obj_id, poses, split=cfg.split, masks=masks,
-                                 crop_size=cfg.crop_size, im_ids=im_ids, progress=True) \
-        if _any_in_view(bop, scene, cfg.obj_id, poses, im_ids) else None
-    if ds is None:
-        raise DataError(f"{pose_src}: object {cfg.obj_id} is out of view in every image at these poses")
+    try:
+        ds = TextureDataset.from_bop(cfg.dataset, cfg.scene_id, cfg.obj_id, poses, split=cfg.split, masks=masks,
+                                     crop_size=cfg.crop_size, im_ids=im_ids, progress=True)
+    except DataError as e:
+        if "no training views" not in str(e):  # from_bop skips (and logs) every out-of-view image
+            raise
+        raise DataError(f"{pose_src}: object {cfg.obj_id} is out of view in every image at these poses") from None
     write_run_info(out, "bake_texture", cfg, cfg.seed,
                    extra={"initial_poses": pose_src, "n_views": len(ds), "im_ids": [v.im_id for v in ds.views]})
     field, _ = _train_field(cfg, ds, out)
@@ -200,12 +202,3 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
     write_json(out / "report.json", report)
     return LearnBakeResult(res, report, field, ds)
 
-
-def _any_in_view(bop: BopDataset, scene, obj_id: int, poses: dict, im_ids: list[int]) -> bool:
-    """True if the model projects into at least one image at its pose (cheap window test)."""
-    caster = MeshRaycaster(load_mesh(bop.model_path(obj_id)))
-    H, W = (bop.camera.height, bop.camera.width) if bop.camera else scene.rgb(im_ids[0]).shape[:2]
-    for im in im_ids:
-        if caster.pixel_window(poses[im], scene.camera(im).cam_K, H, W, margin=0) is not None:
-            return True
-    return False

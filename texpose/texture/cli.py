@@ -50,6 +50,7 @@ def add_learn_texture_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_learn_texture(args: argparse.Namespace) -> int:
+    from ..eval.cli import parse_id_list
     from ..geometry.mesh import load_mesh
     from ..runinfo import set_threads
     from .data import TextureDataset, read_initial_poses
@@ -62,7 +63,7 @@ def run_learn_texture(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     poses, index = read_initial_poses(args.poses, args.obj_id, args.scene_id)
-    im_ids = [int(x) for x in args.im_ids.split(",")] if args.im_ids else None
+    im_ids = parse_id_list(args.im_ids)
     ds = TextureDataset.from_bop(args.dataset, args.scene_id, args.obj_id, poses, split=args.split,
                                  masks_dir=args.masks, mask_index=index, crop_size=args.crop_size,
                                  im_ids=im_ids, progress=True)
