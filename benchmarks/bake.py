@@ -3,7 +3,7 @@ clean / unwrap / rasterise / query / fill / export (goal: < 15 s each on 2 cores
 and the fidelity of the bake: PSNR of the baked mesh (ray cast, texture lookup)
 against the field itself at the same surface points, at LM-O GT poses (640x480);
 with --blender also of the exported OBJ rendered by Blender (Cycles, texture as
-emission, one ray per pixel centre; tests/bake/_blender_render.py) at one GT pose.
+emission, one ray per pixel centre; texpose.render.blender.emission_render) at one GT pose.
 
 The field is a cheap stand-in for the learned one: a positional-encoding MLP with
 random weights (10 xyz frequencies, damped so the colour varies on a mm scale,
@@ -81,23 +81,31 @@ def psnr_vs_field(baked_mesh, field, views, max_views: int = 3) -> float:
     return float(10 * np.log10(1.0 / max(err / max(n, 1), 1e-12)))
 
 
-def blender_psnr(obj_path: Path, mesh, field, T, K, H: int = 480, W: int = 640) -> float:
-    """Masked PSNR of Blender's render of the OBJ against the field at the ray-cast
-    surface points (mask eroded 1 px: silhouette pixels mix with the background)."""
+def blender_render(obj_path: Path, T, K, H: int, W: int) -> np.ndarray:
+    """RGBA uint8 (H, W, 4): Blender (Cycles, texture as emission, one ray per pixel
+    centre: texpose.render.blender.emission_render) of the OBJ at T_m2c / cam_K."""
     import subprocess
 
     import cv2
 
-    from texpose.geometry.raycast import MeshRaycaster
-
     pose = obj_path.parent / "pose.npz"
     np.savez(pose, T_m2c=T, cam_K=K, height=H, width=W)
     png = obj_path.parent / "render.png"
-    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "bake" / "_blender_render.py"), str(obj_path), str(pose),
-                           str(png)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-m", "texpose.render.blender.emission_render", str(obj_path), str(pose),
+                           str(png)], capture_output=True, text=True, timeout=600, cwd=str(ROOT))
     if proc.returncode != 0:
-        raise RuntimeError(f"Blender render failed: {proc.stderr[-1000:]}")
-    img = cv2.cvtColor(cv2.imread(str(png), cv2.IMREAD_UNCHANGED), cv2.COLOR_BGRA2RGBA)
+        raise RuntimeError(f"Blender render of {obj_path} failed: {proc.stderr[-1000:]}")
+    return cv2.cvtColor(cv2.imread(str(png), cv2.IMREAD_UNCHANGED), cv2.COLOR_BGRA2RGBA)
+
+
+def blender_psnr(obj_path: Path, mesh, field, T, K, H: int = 480, W: int = 640) -> float:
+    """Masked PSNR of Blender's render of the OBJ against the field at the ray-cast
+    surface points (mask eroded 1 px: silhouette pixels mix with the background)."""
+    import cv2
+
+    from texpose.geometry.raycast import MeshRaycaster
+
+    img = blender_render(obj_path, T, K, H, W)
     gb = MeshRaycaster(mesh).render(T, K, H, W, with_color=False)
     inner = cv2.erode(gb.hit.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (img[..., 3] > 250)
     nrm_m = gb.normal_c[inner] @ T[:3, :3]

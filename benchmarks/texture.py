@@ -85,6 +85,33 @@ def naive_vertex_average(mesh: Mesh, caster: MeshRaycaster, views: list[dict]) -
     return Mesh(mesh.vertices, mesh.faces, mesh.vertex_normals, col.astype(np.float32))
 
 
+def bake_and_check(tr: TextureTrainer, mesh: Mesh, obj: int, out: Path, evaluate, cad_render,
+                   resolution: int) -> dict:
+    """Bake the learned field (xatlas atlas, normal view directions, mean lighting code),
+    score the baked mesh at the held-out GT poses like the field, and render the exported
+    OBJ in Blender at a training pose against the field's own volume render there."""
+    from benchmarks.bake import blender_render
+    from texpose.bake import BakeConfig, NormalViewQuery, TrainingView, bake_field, coverage_from_views
+
+    ds, fld = tr.ds, tr.field.eval()
+    views = [TrainingView(v.T_m2c, v.K_crop, ds.crop_size, ds.crop_size, v.mask) for v in ds.views]
+    t0 = time.perf_counter()
+    res = bake_field(mesh, NormalViewQuery(lambda p, d: fld.query_static(p, d)), BakeConfig(resolution=resolution),
+                     out, obj, coverage=coverage_from_views(mesh, views), views=views)
+    r = {"resolution": resolution, "bake_seconds": time.perf_counter() - t0}
+    r.update(evaluate(cad_render(load_mesh(out / f"obj_{obj:06d}.obj"))))
+    # Blender at a training pose (its crop, 128 x 128) vs the field's volume render
+    v = ds.views[0]
+    S = ds.crop_size
+    img = blender_render(out / f"obj_{obj:06d}.obj", v.T_m2c, v.K_crop, S, S)
+    fr = render_view(fld, ds.caster, v.T_m2c, v.cam_K, 0, 0, crop=v.crop)
+    inner = cv2.erode(fr.cad_hit.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & (img[..., 3] > 250)
+    se = float(np.mean((img[..., :3][inner] / 255.0 - fr.rgb[inner]) ** 2))
+    r["blender_vs_field_psnr"] = float(-10 * np.log10(max(se, 1e-12)))
+    write_image(out / "blender_vs_field.png", image_grid([[img[..., :3].astype(np.float32) / 255.0, fr.rgb]]))
+    return r
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", default="9,5,12")
@@ -97,6 +124,11 @@ def main(argv=None) -> int:
     ap.add_argument("--head-width", type=int, default=128)
     ap.add_argument("--lr", type=float, default=TextureConfig.lr)
     ap.add_argument("--lambda-transient", type=float, default=TextureConfig.lambda_transient)
+    ap.add_argument("--texture-encoding", default=TextureConfig.texture_encoding,
+                    choices=["pe", "hashgrid", "pe+hashgrid"])
+    ap.add_argument("--static-pe-freqs", type=int, default=TextureConfig.static_pe_freqs)
+    ap.add_argument("--no-bake", action="store_true", help="skip baking the noisy-pose field")
+    ap.add_argument("--bake-resolution", type=int, default=1024)
     ap.add_argument("--ablation", action="store_true", help="also E_adv/E_reg on/off with noisy poses")
     ap.add_argument("--no-gt-run", action="store_true", help="skip the GT-pose upper bound")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate the noisy run during training")
@@ -197,6 +229,7 @@ def main(argv=None) -> int:
             dset = TextureDataset([v for v in views if v is not None], mesh, caster, args.crop)
             cfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=adv, use_reg=reg,
                                 lr=args.lr, lr_end=args.lr / 10, lambda_transient=args.lambda_transient,
+                                texture_encoding=args.texture_encoding, static_pe_freqs=args.static_pe_freqs,
                                 bf16=True, seed=args.seed, progress=False, ckpt_every=0)
             tr = TextureTrainer(pre, dset, cfg, out / f"obj{obj}" / name)
             curve = []
@@ -224,6 +257,10 @@ def main(argv=None) -> int:
             print(name, json.dumps({k: v for k, v in r.items() if k != "curve"}), flush=True)
             if name == "noisy_adv_reg":
                 grids["learned"] = [fld_render(t) for t in tests[:4]]
+                if not args.no_bake:
+                    res_obj["baked_noisy"] = bake_and_check(tr, mesh, obj, out / f"obj{obj}" / "baked",
+                                                            evaluate, cad_render, args.bake_resolution)
+                    print("baked_noisy", json.dumps(res_obj["baked_noisy"]), flush=True)
         res_obj["object_seconds"] = time.perf_counter() - t_obj
         report["objects"][obj] = res_obj
         write_json(out / "texture_benchmark.json", report)
@@ -232,11 +269,18 @@ def main(argv=None) -> int:
                      cad_render(mesh)(t), cad_render(navg)(t), g] for t, g in zip(tests[:4], grids["learned"])]
             write_image(Path(args.figures) / f"texture_obj{obj}_grid.png", image_grid(rows))
     # ---- summary table
-    print("\nobject | CAD | mean | naive avg (noisy) | learned noisy | learned GT | PSNR dB (SSIM)")
+    print("\nobject | CAD | mean | naive avg (noisy) | learned noisy | baked noisy | learned GT | "
+          "PSNR dB (SSIM)")
     for obj, r in report["objects"].items():
         f = lambda k: f"{r[k]['psnr']:.2f} ({r[k]['ssim']:.3f})" if k in r else "-"  # noqa: E731
         print(f"{obj} | {f('cad_colours')} | {f('mean_colour')} | {f('naive_vertex_average_noisy')} | "
-              f"{f('noisy_adv_reg')} | {f('gt_adv_reg')}")
+              f"{f('noisy_adv_reg')} | {f('baked_noisy')} | {f('gt_adv_reg')}")
+    print("\nobject | s/iter | train min | Blender render of the baked OBJ vs field (dB)")
+    for obj, r in report["objects"].items():
+        n = r.get("noisy_adv_reg", {})
+        b = r.get("baked_noisy", {}).get("blender_vs_field_psnr")
+        print(f"{obj} | {n.get('seconds_per_iter', float('nan')):.2f} | {n.get('train_seconds', 0) / 60:.1f} | "
+              f"{b if b is None else round(b, 2)}")
     if args.ablation:
         print("\nablation (noisy poses): object | none | +E_adv | +E_reg | both")
         for obj, r in report["objects"].items():

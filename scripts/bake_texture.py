@@ -43,6 +43,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     g = ap.add_argument_group("training")
     g.add_argument("--pretrain-iters", type=int, help="geometric pretraining iterations (default 1000; demo 600)")
     g.add_argument("--iters", type=int, help="texture learning iterations (default 1000; demo 500)")
+    g.add_argument("--texture-encoding", choices=("pe", "hashgrid", "pe+hashgrid"), default="pe+hashgrid",
+                   help="position input of the static head: the paper's positional encoding, a hash grid "
+                        "(fast to learn on CPU), or both")
     g.add_argument("--no-adv", action="store_true", help="disable the surfel-conditioned adversarial loss E_adv")
     g.add_argument("--no-reg", action="store_true", help="disable the synthetic-texture regulariser E_reg")
     g.add_argument("--vgg19-weights", help="torchvision VGG19 state dict for E_reg (default: VGG16 convs "
@@ -68,6 +71,7 @@ def main(argv=None) -> int:
     set_threads(a.threads)
     overrides = {k: v for k, v in (("pretrain_iters", a.pretrain_iters), ("iters", a.iters)) if v is not None}
     common = dict(use_adv=not a.no_adv, use_reg=not a.no_reg, vgg19_weights=a.vgg19_weights,
+                  texture_encoding=a.texture_encoding,
                   resume=not a.no_resume, view_dirs=a.view_dirs)
     try:
         if a.dataset is None:

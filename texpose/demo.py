@@ -44,7 +44,8 @@ class DemoConfig:
     image_size: int = 256
     focal_px: float = 560.0
     distance_mm: tuple[float, float] = (300.0, 420.0)
-    samples: int = 16
+    samples: int = 32
+    denoise: str = "oidn"  # Monte-Carlo speckle in the 'photos' would otherwise be learned as texture
     rot_deg: float = 5.0
     lateral_mm: float = 5.0
     depth_frac: float = 0.02
@@ -71,7 +72,7 @@ def render_photos(cfg: DemoConfig, gt_model: Path, out: Path) -> Path:
                   camera=CameraSpec(cam_K=[f, 0.0, (S - 1) / 2.0, 0.0, f, (S - 1) / 2.0, 0.0, 0.0, 1.0],
                                     width=S, height=S),
                   recipe=RecipeSpec(name="hdri"),
-                  render=RenderSettings(samples=cfg.samples, device=cfg.render_device, coords=False))
+                  render=RenderSettings(samples=cfg.samples, denoise=cfg.denoise, device=cfg.render_device, coords=False))
     run_job(job)
     return out
 

@@ -111,3 +111,17 @@ def test_synthetic_views_from_a_rendered_bop_scene(tmp_path, scene):
     assert np.median(np.abs(r - 1.0)) < 0.03
     with pytest.raises(DataError, match="no visible instance of object 4"):
         synthetic_views_from_bop(sc, 4, crop_size=32, mesh=cad)
+
+
+def test_full_resolution_pixels_are_mask_pixels_with_their_colours(scene):
+    cad, _, imgs, T_gt, _ = scene
+    caster = MeshRaycaster(cad)
+    v = TextureDataset.make_view(0, imgs[0], CAM_K, T_gt[0], caster, None, crop_size=48)
+    ds = TextureDataset([v], cad, caster, crop_size=48)
+    rays, rgb, view = ds.sample_pixels(np.array([0, 0]), 100, np.random.default_rng(0))
+    assert len(rays) == 200 and rgb.shape == (200, 3) and (view == 0).all()
+    # each ray passes through a mask pixel centre of the crop: project a point on it
+    p = (rays.o_m + 300.0 * rays.d_m).numpy()
+    uv = np.rint(project_model(p, T_gt[0], v.K_crop)).astype(int)
+    assert v.mask[uv[:, 1], uv[:, 0]].all()
+    assert np.allclose(v.rgb[uv[:, 1], uv[:, 0]], rgb.numpy())

@@ -60,3 +60,20 @@ def test_shell_matches_dense_rendering(pretrained, scene):
     # and it is the right geometry: opaque on the CAD silhouette, depth at the CAD surface
     assert sh.opacity[hit].mean() > 0.9 and sh.opacity[~hit].mean() < 0.1
     assert (sh.depth[hit] - sub.t_hit[hit]).abs().median() < 2.0
+
+
+def test_skipping_empty_samples_keeps_the_rendering(pretrained, scene):
+    """With frozen geometry the static head is only queried where alpha > skip_alpha."""
+    import copy
+
+    from texpose.texture.rays import render_rays
+
+    cad, _, _, T_gt, _ = scene
+    rays, _ = cast(MeshRaycaster(cad), T_gt[0], CAM_K, IMG_H, IMG_W)
+    fld = copy.deepcopy(pretrained)
+    fld.freeze_geometry()
+    light = fld.lighting_code(None)
+    a = render_rays(fld, rays, "static", SamplerConfig(), light, skip_alpha=1e-4).full
+    b = render_rays(fld, rays, "static", SamplerConfig(), light, skip_alpha=0.0).full
+    assert (a.rgb - b.rgb).abs().max() < 8 * 1e-4
+    assert torch.equal(a.opacity, b.opacity)

@@ -52,6 +52,7 @@ class LearnBakeConfig:
     head_width: int = 128
     use_adv: bool = True
     use_reg: bool = True
+    texture_encoding: str = "pe+hashgrid"
     vgg19_weights: str | None = None
     bf16: bool = True
     device: str = "cpu"
@@ -96,6 +97,7 @@ def _train_field(cfg: LearnBakeConfig, ds, out: Path):
                                                     bf16=cfg.bf16, seed=cfg.seed), fdir, resume=cfg.resume)
     tr = TextureTrainer(pre, ds, TextureConfig(iters=cfg.iters, batch_images=cfg.batch_images,
                                                use_adv=cfg.use_adv, use_reg=cfg.use_reg,
+                                               texture_encoding=cfg.texture_encoding,
                                                vgg19_weights=cfg.vgg19_weights, device=cfg.device,
                                                bf16=cfg.bf16, seed=cfg.seed), fdir)
     tr.train(resume=cfg.resume)

@@ -36,6 +36,9 @@ def add_learn_texture_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--batch-images", type=int, default=8)
     p.add_argument("--geo-width", type=int, default=128, help="paper: 256")
     p.add_argument("--head-width", type=int, default=128, help="paper: 256")
+    p.add_argument("--texture-encoding", default="pe+hashgrid", choices=["pe", "hashgrid", "pe+hashgrid"],
+                   help="what the static head sees of the position: the paper's positional encoding, a "
+                   "hash grid (fast to learn on CPU, one cell per pixel footprint), or both")
     p.add_argument("--no-adv", action="store_true", help="disable E_adv")
     p.add_argument("--no-reg", action="store_true", help="disable E_reg")
     p.add_argument("--vgg19-weights", default=None, help="torchvision VGG19 state dict for E_reg "
@@ -77,6 +80,7 @@ def run_learn_texture(args: argparse.Namespace) -> int:
         pre = pretrain_geometry(ds.mesh, pcfg, out, resume=not args.no_resume)
     tcfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=not args.no_adv,
                          use_reg=not args.no_reg, vgg19_weights=args.vgg19_weights, device=args.device,
+                         texture_encoding=args.texture_encoding,
                          bf16=bf16, seed=args.seed)
     tr = TextureTrainer(pre, ds, tcfg, out)
     tr.train(resume=not args.no_resume)

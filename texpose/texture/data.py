@@ -244,9 +244,39 @@ class TextureDataset:
         self.mesh = mesh
         self.caster = caster or MeshRaycaster(mesh)
         self.crop_size = crop_size
+        self._pixels: dict[int, tuple[RayBatch, torch.Tensor]] = {}
 
     def __len__(self) -> int:
         return len(self.views)
+
+    def _view_pixels(self, i: int) -> tuple[RayBatch, torch.Tensor]:
+        """Rays (cast once, at the initial pose) and colours of view i's mask pixels."""
+        if i not in self._pixels:
+            v = self.views[i]
+            S = self.crop_size
+            gb = self.caster.render(v.T_m2c, v.K_crop, S, S, with_color=False)
+            idx = torch.from_numpy(np.flatnonzero(v.mask.reshape(-1)))
+            rays = rays_from_gbuffer(gb, v.T_m2c, v.K_crop)[idx]
+            self._pixels[i] = (rays, torch.from_numpy(v.rgb.reshape(-1, 3))[idx])
+        return self._pixels[i]
+
+    def sample_pixels(self, view_idx: np.ndarray, n_per_view: int, rng: np.random.Generator
+                      ) -> tuple[RayBatch, torch.Tensor, torch.Tensor]:
+        """Random full-resolution pixels inside the eroded masks M of the given views:
+        rays (R,), rgb (R, 3), view index per ray (R,), R <= len(view_idx) * n_per_view
+        (all None when every mask is empty)."""
+        rays, rgb, view = [], [], []
+        for i in view_idx:
+            r, c = self._view_pixels(int(i))
+            if len(r) == 0:
+                continue
+            j = torch.from_numpy(rng.integers(0, len(r), n_per_view))
+            rays.append(r[j])
+            rgb.append(c[j])
+            view.append(torch.full((n_per_view,), int(i), dtype=torch.long))
+        if not rays:
+            return None, None, None
+        return RayBatch.cat(rays), torch.cat(rgb), torch.cat(view)
 
     @staticmethod
     def make_view(im_id: int, rgb: np.ndarray, cam_K: np.ndarray, T_m2c: np.ndarray, caster: MeshRaycaster,

@@ -5,7 +5,11 @@
   (input concatenated again before layer ``skip``) -> softplus density + feature.
   Pretrained on CAD renders, then frozen.
 - ``pre_head``: throw-away radiance for pretraining (feature + PE(d) -> RGB).
-- :class:`StaticHead` h_c^s: feature + PE(d) + PE(x) + lighting code tau^a -> RGB.
+- :class:`StaticHead` h_c^s: feature + PE(d) + [PE(x) and/or a hash grid of x] +
+  lighting code tau^a -> RGB. The paper feeds PE(x); on CPU the texture learner adds a
+  multi-resolution hash grid (:mod:`texpose.texture.encoding`, finest cell = one
+  training-pixel footprint) that learns surface detail in hundreds instead of tens of
+  thousands of steps (LM-O duck: see benchmarks/texture.py and the README).
 - :class:`TransientHead` h_c^t: feature + transient code tau^t -> RGB, density, beta.
 
 The paper/official sizes are geometry 8 x 256 (skip at 4), heads 3 x 256, codes
@@ -27,6 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .encoding import HashGrid
 from .frame import FieldFrame
 
 
@@ -44,6 +49,19 @@ class FieldConfig:
     lighting_dim: int = 48
     transient_dim: int = 16
     beta_min: float = 0.05
+    # what the static head sees of x besides the geometry feature: 'pe' (the paper's
+    # NeRF positional encoding), 'hashgrid' (fast to train on CPU, see
+    # texpose.texture.encoding) or both
+    texture_encoding: str = "hashgrid"
+    grid_levels: int = 8
+    # PE frequencies of x the static head sees (None: all xyz_freqs, as the paper); with
+    # the hash grid holding the detail, a few low ones extrapolate smoothly without
+    # the high-frequency ringing short training leaves
+    static_pe_freqs: int | None = None
+    grid_features: int = 2
+    grid_log2_table: int = 17
+    grid_base_res: int = 16
+    grid_max_res: int = 512
     # densities are softplus(raw) * density_scale (per field unit): the shell is only
     # ~0.16 units thick, so a surface needs sigma ~30; the scale gets there in few steps
     density_scale: float = 30.0
@@ -151,7 +169,22 @@ class TextureField(nn.Module):
         W = cfg.geo_width
         self.geometry = GeometryMLP(dx, W, cfg.geo_depth, cfg.geo_skip, cfg.density_scale)
         self.pre_head = nn.Sequential(nn.Linear(W + dd, W // 2), nn.ReLU(inplace=True), nn.Linear(W // 2, 3))
-        self.static = StaticHead(W + dd + dx + cfg.lighting_dim, cfg.head_width, cfg.head_depth)
+        if cfg.texture_encoding not in ("pe", "hashgrid", "pe+hashgrid"):
+            raise ValueError(f"texture_encoding must be 'pe', 'hashgrid' or 'pe+hashgrid', "
+                             f"got {cfg.texture_encoding!r}")
+        self.use_pe_x = cfg.texture_encoding != "hashgrid"
+        k = cfg.xyz_freqs if cfg.static_pe_freqs is None else min(int(cfg.static_pe_freqs), cfg.xyz_freqs)
+        # PE layout: [x (3), sin (n_freqs * 3), cos (n_freqs * 3)], lowest frequencies first
+        n = cfg.xyz_freqs * 3
+        self.register_buffer("pe_keep", torch.cat([torch.arange(3 + 3 * k), 3 + n + torch.arange(3 * k)]),
+                             persistent=False)
+        self.grid = None
+        dt = len(self.pe_keep) if self.use_pe_x else 0
+        if "hashgrid" in cfg.texture_encoding:
+            self.grid = HashGrid(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_base_res,
+                                 cfg.grid_max_res)
+            dt += self.grid.out_dim
+        self.static = StaticHead(W + dd + dt + cfg.lighting_dim, cfg.head_width, cfg.head_depth)
         self.transient = TransientHead(W + cfg.transient_dim, cfg.head_width, cfg.head_depth,
                                        cfg.density_scale)
         n = max(int(cfg.n_images), 1)
@@ -170,11 +203,17 @@ class TextureField(nn.Module):
     def pretrain_rgb(self, feat: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.pre_head(torch.cat([feat, self.pe_d(d)], -1)))
 
-    def static_rgb(self, feat: torch.Tensor, x_enc: torch.Tensor, d: torch.Tensor,
+    def static_rgb(self, feat: torch.Tensor, x_f: torch.Tensor, x_enc: torch.Tensor, d: torch.Tensor,
                    light: torch.Tensor) -> torch.Tensor:
-        """light (N, lighting_dim) or (lighting_dim,) -> RGB (N, 3)."""
+        """feat (N, W), x_f (N, 3) field units, x_enc = PE(x_f), d (N, 3), light (N, Dl) or (Dl,)
+        -> RGB (N, 3)."""
         light = light.expand(feat.shape[0], -1) if light.dim() == 1 else light
-        return self.static(torch.cat([feat, self.pe_d(d), x_enc, light.to(feat.dtype)], -1))
+        if self.use_pe_x and len(self.pe_keep) < x_enc.shape[-1]:
+            x_enc = x_enc[..., self.pe_keep]
+        parts = [feat, self.pe_d(d)] + ([x_enc] if self.use_pe_x else [])
+        if self.grid is not None:
+            parts.append(self.grid(x_f).to(feat.dtype))
+        return self.static(torch.cat(parts + [light.to(feat.dtype)], -1))
 
     def transient_out(self, feat: torch.Tensor, code: torch.Tensor):
         code = code.expand(feat.shape[0], -1) if code.dim() == 1 else code
@@ -194,7 +233,11 @@ class TextureField(nn.Module):
         raise ValueError(f"lighting must be None, 'mean', 'zero' or an image index, got {lighting!r}")
 
     def texture_params(self) -> list[nn.Parameter]:
+        """Head weights (the hash table is separate: :meth:`grid_params`)."""
         return list(self.static.parameters()) + list(self.transient.parameters())
+
+    def grid_params(self) -> list[nn.Parameter]:
+        return [self.grid.table] if self.grid is not None else []
 
     def embedding_params(self) -> list[nn.Parameter]:
         return [self.lighting.weight, self.transient_codes.weight]
@@ -228,8 +271,9 @@ class TextureField(nn.Module):
         was_training = self.training
         self.eval()
         for i in range(0, p.shape[0], chunk):
-            _, feat, enc = self.geometry_at(self.frame.to_field(p[i:i + chunk]))
-            out.append(self.static_rgb(feat, enc, d[i:i + chunk], light))
+            x_f = self.frame.to_field(p[i:i + chunk])
+            _, feat, enc = self.geometry_at(x_f)
+            out.append(self.static_rgb(feat, x_f, enc, d[i:i + chunk], light))
         self.train(was_training)
         rgb = torch.cat(out) if out else torch.zeros((0, 3), device=dev)
         return rgb.cpu().numpy().astype(np.float32) if as_numpy else rgb
@@ -246,7 +290,8 @@ class TextureField(nn.Module):
 def build_field(state: dict, device: str | torch.device = "cpu") -> TextureField:
     """Rebuild a field from :meth:`TextureField.state` (or a checkpoint holding one)."""
     try:
-        cfg = FieldConfig(**state["field_config"])
+        # checkpoints written before the hash grid existed used the positional encoding
+        cfg = FieldConfig(**{"texture_encoding": "pe", **state["field_config"]})
         fr = state["frame"]
         frame = FieldFrame(tuple(fr["center_mm"]), float(fr["radius_mm"]), tuple(fr["half_extent_mm"]))
         field = TextureField(cfg, frame)

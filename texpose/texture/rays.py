@@ -96,13 +96,14 @@ def sample_rays(field: TextureField, rays: RayBatch, sampler: SamplerConfig,
 def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: SamplerConfig,
                 light: torch.Tensor | None = None, transient: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, dense: int = 0,
-                bf16: bool = False) -> RenderOut:
+                bf16: bool = False, skip_alpha: float = 1e-4) -> RenderOut:
     """Render rays with the field.
 
     mode 'pretrain' (geometry + throw-away head), 'static' (static head with ``light``
     (R, Dl) or (Dl,)), or 'texture' (static + transient, per-ray codes ``light`` and
     ``transient`` (R, D)). ``dense`` > 0 uses that many stratified samples through
-    the box instead of the shell sampler (reference).
+    the box instead of the shell sampler (reference). With frozen geometry, the static
+    head is queried only at samples whose static alpha exceeds ``skip_alpha`` (0: all).
     """
     x_f, dirs, t, delta = sample_rays(field, rays, sampler, generator, dense)
     R, S = t.shape
@@ -119,7 +120,18 @@ def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: Sampler
         if light is None:
             light = field.lighting_code(None)
         rep = (lambda c: c if c.dim() == 1 else c.repeat_interleave(S, 0))
-        rgb_s = field.static_rgb(feat, enc, df, rep(light)).float().reshape(R, S, 3)
+        if geo_frozen and skip_alpha > 0:
+            # static colour only counts where the (frozen) static density is: the
+            # weight of sample k is T_k * alpha_k, so samples with alpha_k <= skip_alpha
+            # change a ray's colour by at most skip_alpha each; skip their texture queries
+            act = ((1.0 - torch.exp(-sigma * delta)) > skip_alpha).reshape(-1)
+            ia = act.nonzero()[:, 0]
+            la = light if light.dim() == 1 else rep(light)[ia]
+            rgb_a = field.static_rgb(feat[ia], xf[ia], enc[ia], df[ia], la).float()
+            rgb_s = torch.zeros((R * S, 3), dtype=rgb_a.dtype, device=dev).index_copy(0, ia, rgb_a)
+            rgb_s = rgb_s.reshape(R, S, 3)
+        else:
+            rgb_s = field.static_rgb(feat, xf, enc, df, rep(light)).float().reshape(R, S, 3)
         stat = composite(sigma, rgb_s, delta, t)
         if mode == "static":
             return RenderOut(stat, stat)

@@ -24,7 +24,7 @@ from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
 from .field import FieldConfig, TextureField, build_field
 from .frame import FieldFrame
 from .losses import PatchDiscriminator, d_loss, g_adv_loss, pretrain_loss, rec_loss, reg_loss
-from .rays import autocast_ctx, render_rays
+from .rays import RayBatch, autocast_ctx, render_rays
 from .sampler import SamplerConfig
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,12 @@ class TextureConfig:
     patch: int = 16
     lr: float = 1e-3  # official; 5e-3 learned faster on toy data but made the static head collapse on LM-O
     lr_end: float = 1e-4
+    lr_grid: float = 1e-2  # hash-grid table (Instant-NGP uses 1e-2); decays like lr
+    texture_encoding: str = "pe+hashgrid"  # 'pe' (the paper's), 'hashgrid' or both
+    grid_levels: int = 8
+    static_pe_freqs: int | None = None  # None: all of the geometry's PE frequencies
+    grid_max_res: int | None = None  # None: one cell per training-pixel footprint (grid_resolution_for)
+    pixel_rays: int = 256  # per image and step: full-resolution E_rec rays besides the patches
     scale_min_start: float = 0.8
     scale_min_end: float = 0.25
     scale_anneal_iters: int | None = None  # None: half of iters (official ~7k of 138k)
@@ -199,15 +205,27 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
 
 
 # ---------------------------------------------------------------- stage 2
-def texture_field_from_pretrained(pre: TextureField, n_images: int) -> TextureField:
-    """A new field with n_images codes, the pretrained geometry (frozen) and fresh heads."""
-    cfg = FieldConfig(**{**pre.cfg.__dict__, "n_images": n_images})
+def texture_field_from_pretrained(pre: TextureField, n_images: int, **overrides) -> TextureField:
+    """A new field with n_images codes, the pretrained geometry (frozen) and fresh heads
+    (``overrides``: texture-head fields of :class:`FieldConfig`, e.g. the encoding)."""
+    cfg = FieldConfig(**{**pre.cfg.__dict__, **overrides, "n_images": n_images})
     fld = TextureField(cfg, pre.frame)
     sd = {k: v for k, v in pre.state_dict().items() if k.startswith(("geometry.", "pre_head."))}
     missing = fld.load_state_dict(sd, strict=False)
     assert not missing.unexpected_keys
     fld.freeze_geometry()
     return fld.to(next(pre.parameters()).device)
+
+
+def grid_resolution_for(dataset: TextureDataset, radius_mm: float, lo: int = 32, hi: int = 2048) -> int:
+    """Finest hash-grid resolution with one cell per median training-pixel footprint.
+
+    The grid spans 2 field units = 2 radius_mm; a crop pixel at the object's depth z
+    covers z / f_crop mm. Finer cells would only be seen by single pixels of single
+    views and learn their noise and pose error instead of texture.
+    """
+    fp = [v.T_m2c[2, 3] / v.K_crop[0, 0] for v in dataset.views]
+    return int(np.clip(round(2.0 * radius_mm / float(np.median(fp))), lo, hi))
 
 
 class TextureTrainer:
@@ -226,9 +244,16 @@ class TextureTrainer:
         self.out = Path(out_dir) if out_dir is not None else None
         with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
             torch.manual_seed(cfg.seed)
-            self.field = texture_field_from_pretrained(pretrained.to(self.dev), len(dataset)).to(self.dev)
+            enc = {"texture_encoding": cfg.texture_encoding, "static_pe_freqs": cfg.static_pe_freqs}
+            if "hashgrid" in cfg.texture_encoding:
+                enc.update(grid_levels=cfg.grid_levels,
+                           grid_max_res=cfg.grid_max_res or grid_resolution_for(dataset, pretrained.frame.radius_mm))
+            self.field = texture_field_from_pretrained(pretrained.to(self.dev), len(dataset), **enc).to(self.dev)
             self.D = PatchDiscriminator(9, 64, cfg.patch).to(self.dev) if cfg.use_adv else None
-        self.opt = _adam(self.field.texture_params() + self.field.embedding_params(), cfg.lr)
+        groups = [{"params": self.field.texture_params() + self.field.embedding_params(), "lr": cfg.lr}]
+        if self.field.grid_params():
+            groups.append({"params": self.field.grid_params(), "lr": cfg.lr_grid})
+        self.opt = _adam(groups, cfg.lr)
         self.sched = _exp_decay(self.opt, cfg.lr, cfg.lr_end, cfg.iters, warmup=0)
         self.d_opt = self.vgg = None
         if cfg.use_adv:
@@ -291,13 +316,23 @@ class TextureTrainer:
         rep = P * P
         light = f.lighting(b.view).repeat_interleave(rep, 0)
         trans = f.transient_codes(b.view).repeat_interleave(rep, 0)
-        out = render_rays(f, b.rays, "texture", c.sampler, light, trans, generator=self.gen, bf16=c.bf16)
         gt = b.rgb.permute(0, 2, 3, 1).reshape(-1, 3)
         m = b.mask.reshape(-1) > 0.5
+        rays = b.rays
+        if c.pixel_rays > 0:  # full-resolution pixels: the patches see the texture downsampled
+            pr, prgb, pview = self.ds.sample_pixels(idx, c.pixel_rays, self.rng)
+            if pr is not None:
+                pr = pr.to(self.dev)
+                rays = RayBatch.cat([rays, pr])
+                light = torch.cat([light, f.lighting(pview.to(self.dev))])
+                trans = torch.cat([trans, f.transient_codes(pview.to(self.dev))])
+                gt = torch.cat([gt, prgb.to(self.dev)])
+                m = torch.cat([m, torch.ones(len(pr), dtype=torch.bool, device=self.dev)])
+        out = render_rays(f, rays, "texture", c.sampler, light, trans, generator=self.gen, bf16=c.bf16)
         L = rec_loss(out.full.rgb, out.full.beta, out.sigma_t, gt, m, c.lambda_transient)
         total = L["total"]
         logs = {k: float(v.detach()) for k, v in L.items()}
-        P_img = out.static.rgb.reshape(B, P, P, 3).permute(0, 3, 1, 2)
+        P_img = out.static.rgb[:B * rep].reshape(B, P, P, 3).permute(0, 3, 1, 2)
         cond = torch.cat([b.nocs, b.normal], 1)
         if self.D is not None:
             # paper's eq.: D sees the real patch masked by M and the rendered patch on black
