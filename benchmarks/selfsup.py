@@ -1,0 +1,191 @@
+"""Self-supervision benchmark on real LM-O images (issue 6, the paper's Table 2 / Fig. 3 left).
+
+    python benchmarks/selfsup.py [--obj-ids 1,5,9,12] [--preset tiny|cpu|gpu] [--threads 1] [--out DIR]
+                                 [--set KEY=JSON ...] [--methods texpose,gt,pseudo]
+
+For each object, the images of ../shared/data/lmo scene 2 that show it (visib_fract > 0.1)
+are split into two interleaved halves: even positions train (unlabelled), odd positions test.
+Per object the loop (`texpose.pipeline.run_selfsup`) runs as:
+
+  (a) synthetic-only: f_theta pretrained on ray-cast crops of the CAD model (eval/syn of (b));
+  (b) TexPose: predict -> learn texture -> bake -> render N' views -> fine-tune;
+  (c) GT-fed loop: the same with the GT poses and masks of the train images (upper bound);
+  (d) pseudo-pose: render-and-compare refined predictions as labels of the real crops.
+
+(b), (c) and (d) share the pretrained model of (b) (``pose_model``), so every method starts from
+the same f_theta and sees the same jittered GT boxes. Every run is cached (a rerun skips what is
+done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) with the paper's
+LM-O numbers (FACTS.md), the gain of (b) over (a), and the wall time of each stage; writes
+OUT/summary.json and OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)).
+
+Presets: ``tiny`` (a smoke test: minutes per object), ``cpu`` (the config defaults: about an hour
+per object and method on 2 cores), ``gpu`` (the larger settings of texpose/pipeline/config.py).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
+
+# ADD(-S) recall (%) on LM-O from the paper (FACTS.md): synthetic-only GDR-Net -> TexPose
+PAPER = {1: (44.0, 60.5), 5: (83.9, 93.4), 6: (49.1, 56.1), 8: (88.5, 92.5), 9: (15.0, 55.5),
+         10: (33.9, 46.0), 11: (75.0, 82.8), 12: (34.0, 46.5)}
+PAPER_MEAN = (52.9, 66.7)
+NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox*", 11: "glue*", 12: "holepuncher"}
+
+PRESETS = {
+    "tiny": {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
+             "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
+             "render_size": 64, "render_samples": 2, "finetune_minutes": None, "finetune_iterations": 20,
+             "overlay_frames": 2, "pseudo_evals": 40},
+    "cpu": {},
+    "gpu": {"device": "cuda", "render_device": "cuda", "synth_crops": 20000, "input_size": 128, "width": 64,
+            "pretrain_minutes": 90.0, "texture_pretrain_iters": 20000, "texture_iters": 20000,
+            "bake_resolution": 1024, "renders": 2000, "render_size": 256, "render_samples": 32,
+            "render_denoise": "oidn", "finetune_minutes": 45.0},
+}
+METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}
+
+
+def split_images(ds, scene_id: int, obj_id: int, min_visib: float = 0.1, max_images: int | None = None):
+    """Images showing the object (scene_gt_info visib_fract), interleaved halves: (train, test)."""
+    scene = ds.scene(scene_id)
+    ims = sorted(im for im, infos in (scene.gt_info or {}).items()
+                 if any(g.obj_id == obj_id and inf.visib_fract > min_visib
+                        for g, inf in zip(scene.gt.get(im, []), infos)))
+    if max_images:
+        ims = ims[:max_images]
+    return ims[0::2], ims[1::2]
+
+
+def _stage_result(out: Path, stage: str) -> dict:
+    return json.loads((out / stage / ".done.json").read_text())["result"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--obj-ids", default="1,5,9,12")
+    ap.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    ap.add_argument("--methods", default="texpose,gt,pseudo", help="subset of texpose,gt,pseudo (texpose first)")
+    ap.add_argument("--max-images", type=int, default=None, help="use only the first N images showing the object")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="config overrides")
+    ap.add_argument("--dataset", default=str(LMO))
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench_selfsup"))
+    args = ap.parse_args(argv)
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    from texpose.data.bop import BopDataset
+    from texpose.eval.plots import plot_recall_curves
+    from texpose.pipeline import config_from_dict, run_selfsup
+    from texpose.pipeline import _parse_set
+
+    ds = BopDataset(args.dataset)
+    obj_ids = [int(x) for x in args.obj_ids.split(",")]
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if methods[0] != "texpose":
+        methods = ["texpose"] + [m for m in methods if m != "texpose"]
+    overrides = {**PRESETS[args.preset], **_parse_set(args.set)}
+    root = Path(args.out) / args.preset
+    summary: dict = {"preset": args.preset, "threads": args.threads, "overrides": overrides, "objects": {}}
+    for oid in obj_ids:
+        train, test = split_images(ds, 2, oid, max_images=args.max_images)
+        rec = {"train_images": len(train), "test_images": len(test), "methods": {}, "timings": {}}
+        pre_ck = None
+        for m in methods:
+            out = root / f"obj_{oid:06d}" / m
+            d = {"dataset": args.dataset, "scene_id": 2, "obj_ids": [oid], "train_images": train,
+                 "test_images": test, "out": str(out), "scheme": m, "threads": args.threads, "seed": args.seed,
+                 **overrides}
+            if m != "texpose":
+                d["pose_model"] = pre_ck
+            t0 = time.perf_counter()
+            s = run_selfsup(config_from_dict(d, where=f"benchmark obj {oid} {m}"))
+            wall = time.perf_counter() - t0
+            if m == "texpose":
+                pre_ck = s["metrics"]["checkpoints"]["syn"]
+                rec["methods"]["syn"] = {"metrics": s["metrics"]["syn"]["per_object"][str(oid)],
+                                         "curve": _stage_result(out, "eval/syn")["curves"].get(str(oid))}
+            rec["methods"][m] = {"metrics": s["metrics"]["selfsup"]["per_object"][str(oid)],
+                                 "curve": _stage_result(out, "eval/selfsup")["curves"].get(str(oid)),
+                                 "wall_s_this_call": wall}
+            rec["timings"][m] = {k: v["wall_s"] for k, v in s["timings"].items()}
+        curves = {({"syn": "(a) synthetic-only"} | METHODS)[k]: (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
+                  for k, v in rec["methods"].items() if v.get("curve")}
+        if curves:
+            plot_recall_curves(curves, root / f"recall_obj_{oid:02d}.png")
+        summary["objects"][oid] = rec
+        (root / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    print(markdown(summary, methods))
+    return 0
+
+
+def _pct(x):
+    return f"{100 * x:.1f}" if x is not None else "-"
+
+
+def markdown(summary: dict, methods: list[str]) -> str:
+    cols = ["syn"] + methods
+    head = {"syn": "(a) syn-only"} | {m: METHODS[m] for m in methods}
+    lines = [f"Preset `{summary['preset']}`, {summary['threads']} thread(s) per process; LM-O scene 2, "
+             f"half of the images showing each object for (unlabelled) training, the other half for test.", ""]
+    for metric, title in (("add_s_recall", "ADD(-S) recall @0.1d, %"), ("proj2d_recall", "proj-2D recall @5px, %"),
+                          ("cm5deg5_recall", "5cm5deg recall, %")):
+        paper = metric == "add_s_recall"
+        hdr = "| object | train/test | " + " | ".join(head[c] for c in cols) + " | gain (b)-(a) |"
+        if paper:
+            hdr += " paper syn | paper TexPose | paper gain |"
+        lines += [f"**{title}**", "", hdr, "|" + "---|" * (hdr.count("|") - 1)]
+        means = {c: [] for c in cols}
+        for oid, rec in summary["objects"].items():
+            oid = int(oid)
+            vals = {c: rec["methods"].get(c, {}).get("metrics", {}).get(metric) for c in cols}
+            for c in cols:
+                if vals[c] is not None:
+                    means[c].append(vals[c])
+            gain = (vals["texpose"] - vals["syn"]) if None not in (vals.get("texpose"), vals["syn"]) else None
+            row = (f"| {oid} {NAMES.get(oid, '')} | {rec['train_images']}/{rec['test_images']} | "
+                   + " | ".join(_pct(vals[c]) for c in cols) + f" | {_pct(gain) if gain is not None else '-'} |")
+            if paper:
+                p = PAPER.get(oid)
+                row += (f" {p[0]:.1f} | {p[1]:.1f} | {p[1] - p[0]:+.1f} |" if p else " - | - | - |")
+            lines.append(row)
+        mv = {c: (float(np.mean(v)) if v else None) for c, v in means.items()}
+        g = (mv["texpose"] - mv["syn"]) if None not in (mv.get("texpose"), mv["syn"]) else None
+        row = "| mean | | " + " | ".join(_pct(mv[c]) for c in cols) + f" | {_pct(g) if g is not None else '-'} |"
+        if paper:
+            row += f" {PAPER_MEAN[0]:.1f} (8 obj) | {PAPER_MEAN[1]:.1f} | +{PAPER_MEAN[1] - PAPER_MEAN[0]:.1f} |"
+        lines += [row, ""]
+    # wall time per stage
+    stages: list[str] = []
+    for rec in summary["objects"].values():
+        for m, t in rec["timings"].items():
+            for k in t:
+                base = k.split("/obj_")[0]
+                if base not in stages:
+                    stages.append(base)
+    lines += ["**Wall time per stage, s** (per object and method; 'given' = shared pretrained model)", "",
+              "| object | method | " + " | ".join(stages) + " | total |", "|" + "---|" * (len(stages) + 3)]
+    for oid, rec in summary["objects"].items():
+        for m, t in rec["timings"].items():
+            agg = {}
+            for k, v in t.items():
+                agg[k.split("/obj_")[0]] = agg.get(k.split("/obj_")[0], 0.0) + v
+            lines.append(f"| {oid} | {m} | " + " | ".join(f"{agg[s]:.0f}" if s in agg else "-" for s in stages)
+                         + f" | {sum(agg.values()):.0f} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""The self-supervision loop (texpose.pipeline): config parsing, stage caching, the pseudo-pose
+refinement, and end-to-end smoke runs of the real loop on LM-O at tiny sizes (1 thread)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from texpose.pipeline import ConfigError, config_from_dict, load_config
+from texpose.pipeline.stages import StageRunner
+
+REPO = Path(__file__).resolve().parents[1]
+LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
+
+# tiny sizes: the whole loop for one object in about a minute on one core
+TINY = {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
+        "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
+        "render_size": 64, "render_samples": 2, "finetune_minutes": None, "finetune_iterations": 20,
+        "overlay_frames": 2, "pseudo_evals": 40, "threads": 1, "progress": False}
+TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
+
+
+def _base(tmp_path, **kw):
+    return {"dataset": str(LMO), "scene_id": 2, "obj_ids": [9], "train_images": TRAIN, "test_images": TEST,
+            "out": str(tmp_path / "out"), **kw}
+
+
+# ---------------------------------------------------------------- config
+def test_config_types_defaults_and_id_files(tmp_path):
+    (tmp_path / "train.txt").write_text("3\n8 27,36\n")
+    cfg = config_from_dict(_base(tmp_path, train_images="train.txt", obj_ids="9", loops=2), base_dir=tmp_path)
+    assert cfg.train_images == [3, 8, 27, 36] and cfg.obj_ids == [9] and cfg.loops == 2
+    assert cfg.scheme == "texpose" and cfg.threads == 1 and isinstance(cfg.renders, int)
+    # YAML, paths relative to the file
+    (tmp_path / "c.yaml").write_text(f"dataset: {LMO}\nscene_id: 2\nobj_ids: [9]\ntrain_images: train.txt\n"
+                                     "test_images: '39,41'\nout: runs/x\nscheme: pseudo\npretrain_minutes: null\n")
+    cfg = load_config(tmp_path / "c.yaml")
+    assert cfg.out == str(tmp_path / "runs" / "x") and cfg.test_images == [39, 41] and cfg.scheme == "pseudo"
+    assert cfg.pretrain_minutes is None
+
+
+@pytest.mark.parametrize("patch, msg", [
+    ({"renderz": 5}, r"unknown key\(s\) \['renderz'\]"),
+    ({"renders": "many"}, "renders: expected an integer"),
+    ({"use_adv": 1}, "use_adv: expected true or false"),
+    ({"scheme": "magic"}, "scheme: 'magic' not in"),
+    ({"test_images": [3, 99]}, r"overlap: \[3\]"),
+    ({"depth_mm": [1, 2, 3]}, r"depth_mm: expected a \[lo, hi\] pair"),
+])
+def test_config_errors_name_the_file_and_key(tmp_path, patch, msg):
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps({**_base(tmp_path), **patch}))
+    with pytest.raises(ConfigError, match=msg) as e:
+        load_config(p)
+    assert str(p) in str(e.value)
+
+
+def test_config_missing_keys_and_bad_files(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("dataset: x\nscene_id: 2\n")
+    with pytest.raises(ConfigError, match=r"c\.yaml: missing required key\(s\) \['obj_ids'"):
+        load_config(p)
+    p.write_text("dataset: [unclosed\n")
+    with pytest.raises(ConfigError, match="c.yaml: malformed YAML"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "nope.yaml")
+    (tmp_path / "c.toml").write_text("")
+    with pytest.raises(ConfigError, match="must be .json, .yaml or .yml"):
+        load_config(tmp_path / "c.toml")
+
+
+def test_cli_run_bad_config_is_a_clear_error(tmp_path, capsys):
+    from texpose.cli import main
+
+    p = tmp_path / "bad.yaml"
+    p.write_text(f"dataset: {LMO}\nscene_id: 2\nobj_ids: [9]\ntrain_images: [3]\ntest_images: [8]\nout: o\n"
+                 "texture_iterz: 3\n")
+    assert main(["run", str(p)]) == 1
+    err = capsys.readouterr().err
+    assert "texpose run: error:" in err and str(p) in err and "texture_iterz" in err
+
+
+def test_cli_rejects_images_not_in_the_scene(tmp_path, capsys):
+    from texpose.cli import main
+
+    rc = main(["selfsup", "--dataset", str(LMO), "--scene-id", "2", "--obj-ids", "9", "--train-images", "3,17",
+               "--test-images", "8", "--out", str(tmp_path / "o"), "--quiet"])
+    assert rc == 1 and "train_images [17] are not images of scene 2" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- caching
+def test_stage_skipped_when_current_rerun_when_changed_resumed_when_killed(tmp_path):
+    calls = []
+
+    def work(d: Path, tag="a"):
+        calls.append(tag)
+        (d / "partial.txt").write_text("kept" if not (d / "partial.txt").exists() else "resumed")
+        return {"value": tag}
+
+    r = StageRunner(tmp_path)
+    assert r.run("s1", {"x": 1}, work) == {"value": "a"}
+    assert StageRunner(tmp_path).run("s1", {"x": 1}, lambda d: work(d, "b")) == {"value": "a"}  # skipped
+    assert calls == ["a"]
+    t = json.loads((tmp_path / "timings.json").read_text())["s1"]
+    assert t["last_run"] == "skipped" and t["runs"] == 1
+    # config changed: the folder is wiped and the stage re-run
+    r2 = StageRunner(tmp_path)
+    assert r2.run("s1", {"x": 2}, lambda d: work(d, "c")) == {"value": "c"}
+    assert (tmp_path / "s1" / "partial.txt").read_text() == "kept" and r2.ran == ["s1"]
+    # a killed run (started, no done marker) resumes in the same folder
+    (tmp_path / "s1" / ".done.json").unlink()
+    assert StageRunner(tmp_path).run("s1", {"x": 2}, lambda d: work(d, "d")) == {"value": "d"}
+    assert (tmp_path / "s1" / "partial.txt").read_text() == "resumed"
+    # a failing stage leaves no done marker
+    with pytest.raises(RuntimeError):
+        StageRunner(tmp_path).run("s2", {}, lambda d: (_ for _ in ()).throw(RuntimeError("boom")))
+    assert not (tmp_path / "s2" / ".done.json").exists()
+
+
+# ---------------------------------------------------------------- pseudo-pose refinement
+def test_render_and_compare_refinement_recovers_a_perturbed_pose():
+    from texpose.data.bop import BopDataset
+    from texpose.geometry.mesh import load_mesh
+    from texpose.geometry.raycast import MeshRaycaster
+    from texpose.geometry.rotations import perturb_pose, rotation_error_deg
+    from texpose.pipeline.refine import RefineConfig, refine_pose
+
+    ds = BopDataset(LMO)
+    scene = ds.scene(2)
+    g = next(x for x in scene.gt[3] if x.obj_id == 9)
+    K = scene.camera(3).cam_K
+    caster = MeshRaycaster(load_mesh(ds.model_path(9)))
+    mask = caster.render(g.T_m2c, K, 480, 640, with_color=False).hit
+    T0 = perturb_pose(g.T_m2c, np.random.default_rng(0), rot_deg=4.0, lateral_mm=6.0, depth_frac=0.05, exact=True)
+    T, iou0, iou1 = refine_pose(caster, T0, K, mask, RefineConfig(max_evals=200))
+    assert iou1 > iou0 + 0.05 and iou1 > 0.85, (iou0, iou1)
+    assert np.linalg.norm(T[:3, 3] - g.T_m2c[:3, 3]) < 0.6 * np.linalg.norm(T0[:3, 3] - g.T_m2c[:3, 3])
+    assert rotation_error_deg(T[:3, :3][None], g.T_m2c[:3, :3][None])[0] < 6.0
+
+
+# ---------------------------------------------------------------- end to end (real loop, tiny sizes)
+def _check_outputs(out: Path, n_test_instances: int):
+    m = json.loads((out / "metrics.json").read_text())
+    for tag in ("syn", "selfsup"):
+        po = m[tag]["per_object"]["9"]
+        assert po["n"] == n_test_instances
+        for k in ("add_s_recall", "proj2d_recall", "cm5deg5_recall"):
+            assert 0.0 <= po[k] <= 1.0 and 0.0 <= m[tag]["mean"][k] <= 1.0
+    for k in ("add_s_recall", "proj2d_recall", "cm5deg5_recall"):
+        assert m["gain"]["mean"][k] == pytest.approx(m["selfsup"]["mean"][k] - m["syn"]["mean"][k])
+        assert k in m["gain"]["per_object"]["9"]
+    for name in ("results_syn.csv", "results_selfsup.csv"):
+        rows = list(csv.reader((out / name).open()))
+        assert rows[0] == ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
+        assert all(len(r) == 7 and int(r[0]) == 2 and int(r[1]) in TEST and int(r[2]) == 9 for r in rows[1:])
+    assert (out / "recall_add_s.png").stat().st_size > 1000
+    assert (out / "overlays" / "grid_before_after.png").is_file()
+    t = json.loads((out / "timings.json").read_text())
+    assert all(v["wall_s"] >= 0 for v in t.values())
+    return m, t
+
+
+@pytest.fixture(scope="module")
+def texpose_run(tmp_path_factory):
+    from texpose.pipeline import run_selfsup
+
+    tmp = tmp_path_factory.mktemp("selfsup")
+    cfg_path = tmp / "selfsup.yaml"
+    import yaml
+
+    cfg_path.write_text(yaml.safe_dump({**_base(tmp), **TINY}))
+    summary = run_selfsup(load_config(cfg_path))
+    return cfg_path, Path(load_config(cfg_path).out), summary
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys):
+    from texpose.cli import main
+
+    cfg_path, out, summary = texpose_run
+    stages = ["pretrain", "loop1/labels", "loop1/texture/obj_000009", "loop1/render/obj_000009", "loop1/finetune",
+              "eval/syn", "eval/selfsup", "report"]
+    assert summary["ran"] == stages and summary["skipped"] == []
+    m, t = _check_outputs(out, n_test_instances=4)
+    assert set(t) == set(stages)
+    assert m["scheme"] == "texpose" and m["loops_detail"][0]["labels"].startswith("predicted")
+    # the stages wrote what the next one read: textured model, N' renders with exact labels
+    assert (out / "loop1" / "texture" / "obj_000009" / "obj_000009.ply").is_file()
+    rgb = sorted((out / "loop1" / "render" / "obj_000009" / "bop" / "train_pbr" / "000000" / "rgb").glob("*.png"))
+    assert len(rgb) == TINY["renders"]
+    for st in stages:  # run info next to every stage's outputs
+        assert list((out / st).glob("run_info_*.json")), st
+    # labels: predictions only (the CSV holds train images only)
+    lab = out / "loop1" / "labels" / "obj_000009" / "poses.csv"
+    assert {int(r[1]) for r in list(csv.reader(lab.open()))[1:]} <= set(TRAIN)
+    # a second run (through `texpose run`) skips every stage
+    assert main(["run", str(cfg_path), "--quiet"]) == 0
+    o = capsys.readouterr().out
+    assert "stages run none" in o, o
+    t2 = json.loads((out / "timings.json").read_text())
+    assert all(v["last_run"] == "skipped" for v in t2.values())
+    # changing a late stage's config re-runs only it and what depends on it
+    from texpose.pipeline import run_selfsup
+
+    cfg = load_config(cfg_path)
+    cfg.overlay_frames = 1
+    s = run_selfsup(cfg)
+    assert s["ran"] == ["report"]
+
+
+@pytest.mark.slow
+def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
+    from texpose.pipeline import run_selfsup
+    from texpose.pose.train import load_checkpoint
+
+    _, out0, _ = texpose_run
+    cfg = config_from_dict(_base(tmp_path, scheme="pseudo", pose_model=str(out0 / "pretrain" / "checkpoint.pt"),
+                                 loops=2, **TINY))
+    s = run_selfsup(cfg)
+    assert s["ran"] == ["pretrain", "loop1/labels", "loop1/pseudo", "loop1/finetune", "loop2/labels",
+                        "loop2/pseudo", "loop2/finetune", "eval/syn", "eval/selfsup", "report"]
+    # loop 2 starts from loop 1's fine-tuned model; the final model is loop 2's
+    out = Path(cfg.out)
+    ck2 = load_checkpoint(out / "loop2" / "finetune" / "checkpoint.pt")
+    assert ck2["config"]["init_checkpoint"] == str(out / "loop1" / "finetune" / "checkpoint.pt")
+    assert json.loads((out / "metrics.json").read_text())["checkpoints"]["selfsup"] == \
+        str(out / "loop2" / "finetune" / "checkpoint.pt")
+    m, _ = _check_outputs(Path(cfg.out), n_test_instances=4)
+    assert m["scheme"] == "pseudo"
+    ref = m["loops_detail"][0]["refine"]["9"]
+    assert ref["iou_after"] >= ref["iou_before"]
+    # the same pretrained model as the texpose run: identical synthetic-only results
+    poses = lambda p: [r[:6] for r in csv.reader(p.open())]  # noqa: E731 (column 7 is the run time)
+    assert poses(Path(cfg.out) / "results_syn.csv") == poses(out0 / "results_syn.csv")
+    # the pseudo-labelled real crops: scene_gt of the pseudo poses, predicted masks
+    sd = Path(cfg.out) / "loop1" / "finetune" / "data" / "pseudo" / "000002"
+    assert sorted(int(k) for k in json.loads((sd / "scene_gt.json").read_text())) == sorted(TRAIN)

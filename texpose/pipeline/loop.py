@@ -1,0 +1,485 @@
+"""The TexPose self-supervision loop (paper sections 3.2 and 4) as cached stages.
+
+OUT/
+  pretrain/                  (1) f_theta on ray-cast crops of the CAD models (or the given checkpoint)
+  loopK/labels/              (2) predicted poses + visible masks on the train images (jittered GT boxes);
+                                 scheme 'gt': the GT poses + z-buffered GT masks (upper bound, the ONLY
+                                 place ground truth feeds training)
+  loopK/pseudo/              (pseudo) render-and-compare refined poses (silhouette IoU vs predicted mask)
+  loopK/texture/obj_KKKKKK/  (3) texture learned from the labels and baked (textured BOP PLY, OBJ, GLB)
+  loopK/render/obj_KKKKKK/   (4) N' Blender views of the baked model, poses matched to the labels (exact labels)
+  loopK/finetune/            (5) f_theta fine-tuned on them (pseudo: on the real crops with pseudo labels)
+  eval/syn, eval/selfsup/    (6) predictions on the test images before (1) and after (5), evaluated
+  report/                    metrics.json, results_*.csv, recall curves and overlays, copied to OUT/
+  timings.json               wall time per stage
+
+Every stage's key (config subset + upstream stage hashes) is hashed into its done marker
+(:mod:`texpose.pipeline.stages`): a current stage is skipped, a changed one re-run, a killed
+run resumes.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..data.bop import BopDataset, GTPose, write_scene_gt
+from ..data.io import DataError, read_json, read_mask, write_image, write_json
+from ..data.results import PoseEstimate, read_results, write_results
+from ..runinfo import set_threads, to_jsonable, write_run_info
+from .config import SelfSupConfig
+from .stages import StageRunner, file_hash, key_hash
+
+log = logging.getLogger(__name__)
+
+METRICS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s")
+
+
+def _threads(n: int | None) -> None:
+    set_threads(n)
+    if n is not None:
+        os.environ["OMP_NUM_THREADS"] = str(n)
+
+
+# ---------------------------------------------------------------- (1) pretraining
+def _pose_train_config(cfg: SelfSupConfig, minutes, iterations, num_synth):
+    from ..pose.config import PoseModelConfig, PoseTrainConfig
+
+    model = PoseModelConfig(input_size=cfg.input_size, width=cfg.width, num_objects=len(cfg.obj_ids),
+                            patch_pnp=cfg.patch_pnp)
+    return PoseTrainConfig(obj_ids=list(cfg.obj_ids), model=model, batch_size=cfg.batch_size, minutes=minutes,
+                           iterations=iterations, device=cfg.device, seed=cfg.seed, threads=cfg.threads,
+                           num_synth=num_synth)
+
+
+def _synth(cfg: SelfSupConfig, ds: BopDataset):
+    from ..pose.run import synth_config_for
+
+    return synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm))
+
+
+def stage_pretrain(cfg: SelfSupConfig, ds: BopDataset, d: Path) -> dict:
+    from ..pose.run import train_pose
+
+    tc = _pose_train_config(cfg, cfg.pretrain_minutes, cfg.pretrain_iterations, cfg.synth_crops)
+    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), resume=True, progress=cfg.progress)
+    return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
+
+
+def stage_given_model(cfg: SelfSupConfig, d: Path) -> dict:
+    from ..pose.train import load_checkpoint
+
+    ck = load_checkpoint(cfg.pose_model)
+    if list(ck["obj_ids"]) != list(cfg.obj_ids):
+        raise DataError(f"{cfg.pose_model}: the checkpoint knows objects {ck['obj_ids']}, the run asks for "
+                        f"{list(cfg.obj_ids)} (same ids in the same order)")
+    # the ray-cast crops it was trained on, when they lie beside it (a pretrain/ folder of this pipeline)
+    cache = next(Path(cfg.pose_model).resolve().parent.glob("synth_crops_*.npz"), None)
+    return {"checkpoint": str(Path(cfg.pose_model).resolve()), "synth_cache": str(cache or ""), "given": True}
+
+
+# ---------------------------------------------------------------- (2) labels of the train images
+def _write_labels(d: Path, sid: int, per_obj: dict[int, list[tuple[int, np.ndarray, float, np.ndarray]]],
+                  source: str) -> dict:
+    """Per object: OBJ/poses.csv (BOP results) and OBJ/masks/{im:06d}.png."""
+    out = {}
+    for oid, items in per_obj.items():
+        od = d / f"obj_{oid:06d}"
+        ests = []
+        for im, T, score, mask in items:
+            if not mask.any():
+                log.warning("object %d image %d: empty mask, image dropped", oid, im)
+                continue
+            write_image(od / "masks" / f"{im:06d}.png", mask.astype(np.uint8) * 255)
+            ests.append(PoseEstimate(sid, im, oid, float(score), T))
+        write_results(od / "poses.csv", ests)
+        out[str(oid)] = {"poses": str(od / "poses.csv"), "masks": str(od / "masks"), "n": len(ests),
+                         "im_ids": sorted(e.im_id for e in ests)}
+    return {"source": source, "per_object": out}
+
+
+def stage_predict_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+    """Predicted poses and masks on the train images: boxes from the GT amodal boxes with the
+    fixed jitter (as every benchmark method gets), nothing else of the labels is read."""
+    from ..pose.predict import predict_dataset
+
+    pred = d / "pred"
+    path = predict_dataset(checkpoint, ds, [cfg.scene_id], pred, cfg.split, None, list(cfg.train_images),
+                           list(cfg.obj_ids), cfg.box_seed, cfg.device, cfg.pose_mode, progress=cfg.progress)
+    ests = read_results(path)
+    index = read_json(pred / f"{cfg.scene_id:06d}" / "mask_visib_index.json")["masks"]
+    found = [r for r in index if r["pose_found"]]
+    if len(found) != len(ests):
+        raise DataError(f"{path}: {len(ests)} estimates but {len(found)} masks with a pose in the index")
+    best: dict[tuple[int, int], tuple] = {}
+    for r, e in zip(found, ests):
+        key = (e.im_id, e.obj_id)
+        if key not in best or e.score > best[key][2]:
+            m = read_mask(pred / f"{cfg.scene_id:06d}" / r["file"])
+            best[key] = (e.im_id, e.T_m2c, e.score, m)
+    per_obj = {oid: [v for (im, o), v in sorted(best.items()) if o == oid] for oid in cfg.obj_ids}
+    res = _write_labels(d, cfg.scene_id, per_obj, "predicted by f_theta (no labels read)")
+    res["results"] = str(path)
+    return res
+
+
+def stage_gt_labels(cfg: SelfSupConfig, ds: BopDataset, d: Path) -> dict:
+    """UPPER BOUND ONLY (scheme 'gt'): ground-truth poses and z-buffered GT visible masks of the
+    train images. This is the only place ground truth feeds training."""
+    from ..data.gt_masks import compute_image_masks
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    H, W = ds.camera.height, ds.camera.width
+    casters: dict[int, MeshRaycaster] = {}
+    per_obj: dict[int, list] = {oid: [] for oid in cfg.obj_ids}
+    for im in cfg.train_images:
+        gts = scene.gt.get(im, [])
+        for g in gts:
+            if g.obj_id not in casters:
+                casters[g.obj_id] = MeshRaycaster(load_mesh(ds.model_path(g.obj_id)))
+        res = compute_image_masks(casters, [g.obj_id for g in gts], [g.T_m2c for g in gts],
+                                  scene.camera(im).cam_K, H, W)
+        for g, r in zip(gts, res):
+            if g.obj_id in per_obj and not any(x[0] == im for x in per_obj[g.obj_id]):
+                per_obj[g.obj_id].append((im, g.T_m2c, 1.0, r.mask_visib))
+    return _write_labels(d, cfg.scene_id, per_obj, "GROUND TRUTH (upper bound; scheme 'gt')")
+
+
+def stage_pseudo(cfg: SelfSupConfig, ds: BopDataset, labels: dict, d: Path) -> dict:
+    """Render-and-compare refinement of the predicted poses (silhouette IoU vs the predicted mask)."""
+    from tqdm import tqdm
+
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+    from .refine import RefineConfig, refine_pose
+
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    rc = RefineConfig(max_evals=cfg.pseudo_evals, scale=cfg.pseudo_scale)
+    per_obj, stats = {}, {}
+    for oid in cfg.obj_ids:
+        lab = labels["per_object"][str(oid)]
+        caster = MeshRaycaster(load_mesh(ds.model_path(oid)))
+        items, ious = [], []
+        ests = read_results(lab["poses"]) if lab["n"] else []
+        for e in tqdm(ests, desc=f"pseudo-refine obj {oid}", disable=not cfg.progress, leave=False):
+            m = read_mask(Path(lab["masks"]) / f"{e.im_id:06d}.png")
+            T, i0, i1 = refine_pose(caster, e.T_m2c, scene.camera(e.im_id).cam_K, m, rc)
+            items.append((e.im_id, T, e.score, m))
+            ious.append((i0, i1))
+        per_obj[oid] = items
+        a = np.array(ious).reshape(-1, 2)
+        stats[str(oid)] = {"iou_before": float(a[:, 0].mean()) if len(a) else None,
+                           "iou_after": float(a[:, 1].mean()) if len(a) else None}
+    res = _write_labels(d, cfg.scene_id, per_obj, "pseudo poses: predictions refined by render-and-compare")
+    res["refine"] = stats
+    return res
+
+
+# ---------------------------------------------------------------- (3) texture + bake
+def stage_texture(cfg: SelfSupConfig, oid: int, lab: dict, d: Path) -> dict:
+    from ..bake.job import LearnBakeConfig, run_learn_bake
+
+    if lab["n"] == 0:
+        raise DataError(f"object {oid}: no train image with a pose and a non-empty mask to learn the texture from")
+    lc = LearnBakeConfig(dataset=cfg.dataset, scene_id=cfg.scene_id, obj_id=oid, out=str(d), split=cfg.split,
+                         poses=lab["poses"], masks=lab["masks"], resolution=cfg.bake_resolution,
+                         pretrain_iters=cfg.texture_pretrain_iters, iters=cfg.texture_iters,
+                         crop_size=cfg.texture_crop_size, batch_images=cfg.texture_batch_images,
+                         geo_width=cfg.texture_width, head_width=cfg.texture_width, use_adv=cfg.use_adv,
+                         use_reg=cfg.use_reg, device=cfg.device, seed=cfg.seed, resume=True)
+    r = run_learn_bake(lc)
+    return {"model": str(d / f"obj_{oid:06d}.ply"), "psnr_train_views_db": r.report.get("psnr_train_views_db"),
+            "n_views": r.report.get("n_views")}
+
+
+# ---------------------------------------------------------------- (4) render
+def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str, loop: int, d: Path):
+    from ..render.spec import (CameraSpec, CropSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RecipeSpec,
+                               RenderSettings)
+
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    ims = sorted({e.im_id for e in read_results(poses_csv)})
+    cam = ds.camera
+    if cam is None:
+        raise DataError(f"{ds.root / 'camera.json'}: needed for the render resolution")
+    K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+    return JobSpec(
+        objects=[ObjectSpec(path=model, obj_id=oid, material=MaterialSpec(kind="texture"))],
+        out_dir=str(d / "bop"), num_frames=cfg.renders, seed=cfg.seed + 1000 * loop + oid, shards=1, workers=1,
+        split="train_pbr",
+        pose=PoseSource(kind="match", scene_gt=poses_csv, scene_camera=str(scene.path / "scene_camera.json"),
+                        im_ids=ims, rot_deg=cfg.render_rot_deg, lateral_mm=cfg.render_lateral_mm,
+                        depth_frac=cfg.render_depth_frac),
+        camera=CameraSpec(cam_K=K, width=cam.width, height=cam.height),
+        crop=CropSpec(enabled=True, size=cfg.render_size, pad_scale=cfg.render_pad, scale_jitter=0.1,
+                      shift_jitter=0.05),
+        recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds),
+        render=RenderSettings(samples=cfg.render_samples, denoise=cfg.render_denoise, device=cfg.render_device,
+                              threads=cfg.threads or 0, coords=False))
+
+
+def stage_render(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str, loop: int,
+                 d: Path) -> dict:
+    from ..render.runner import run_job
+
+    job = render_job(cfg, ds, oid, model, poses_csv, loop, d)
+    out = run_job(job, workers=1, threads=cfg.threads, progress=cfg.progress)
+    chunks = sorted(p for p in (Path(out) / job.split).iterdir() if p.is_dir())
+    return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": cfg.renders}
+
+
+# ---------------------------------------------------------------- (5) fine-tune
+def _link(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.is_symlink() or dst.exists():
+        dst.unlink()
+    dst.symlink_to(Path(src).resolve())
+
+
+def _finetune(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path, train_dataset: Path, split: str,
+              scenes: list[int], pretrain: dict) -> dict:
+    from ..pose.config import fine_tune_config
+    from ..pose.run import train_pose
+    from ..pose.train import load_checkpoint
+
+    tc = fine_tune_config(_pose_train_config(cfg, cfg.finetune_minutes, cfg.finetune_iterations,
+                                             cfg.finetune_synth), checkpoint)
+    if cfg.finetune_synth > 0:  # reuse the pretraining crops when they are the same set
+        S = load_checkpoint(checkpoint)["model_config"]["input_size"]
+        name = f"synth_crops_{S}_{cfg.finetune_synth}_{cfg.views}_s{cfg.seed}.npz"
+        src = Path(pretrain.get("synth_cache") or "")
+        if src.name == name and src.is_file() and not (d / name).exists():
+            _link(src, d / name)
+    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), train_dataset, split, scenes,
+                    cfg.finetune_crops_per_instance, resume=True, progress=cfg.progress)
+    return {"checkpoint": str(ck)}
+
+
+def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, renders: dict[int, dict],
+                           pretrain: dict, d: Path) -> dict:
+    """Fine-tune on the Blender renders of every object (one BOP scene per rendered chunk)."""
+    data = d / "data"
+    k = 0
+    for oid in cfg.obj_ids:
+        for c in renders[oid]["chunks"]:
+            _link(Path(c), data / "train_pbr" / f"{k:06d}")
+            k += 1
+    return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", list(range(k)), pretrain)
+
+
+def stage_finetune_pseudo(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, pseudo: dict, pretrain: dict,
+                          d: Path) -> dict:
+    """Fine-tune directly on the real train crops with the pseudo poses as labels (no texture):
+    a BOP scene of the train images whose scene_gt holds the pseudo poses and whose mask_visib
+    holds the predicted masks."""
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    sd = d / "data" / "pseudo" / f"{cfg.scene_id:06d}"
+    sd.mkdir(parents=True, exist_ok=True)
+    for name in ("rgb", "gray"):
+        if (scene.path / name).is_dir():
+            _link(scene.path / name, sd / name)
+    _link(scene.path / "scene_camera.json", sd / "scene_camera.json")
+    gts: dict[int, list[GTPose]] = {}
+    for oid in cfg.obj_ids:
+        lab = pseudo["per_object"][str(oid)]
+        if not lab["n"]:
+            continue
+        for e in read_results(lab["poses"]):
+            lst = gts.setdefault(e.im_id, [])
+            _link(Path(lab["masks"]) / f"{e.im_id:06d}.png", sd / "mask_visib" / f"{e.im_id:06d}_{len(lst):06d}.png")
+            lst.append(GTPose(oid, e.T_m2c))
+    if not gts:
+        raise DataError("pseudo labels: no instance to train on")
+    write_scene_gt(sd / "scene_gt.json", gts)
+    return _finetune(cfg, ds, checkpoint, d, d / "data", "pseudo", [cfg.scene_id], pretrain)
+
+
+# ---------------------------------------------------------------- (6) evaluation and report
+def stage_eval(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+    from ..eval.evaluate import EvalConfig, evaluate
+    from ..pose.predict import predict_dataset
+
+    path = predict_dataset(checkpoint, ds, [cfg.scene_id], d / "pred", cfg.split, None, list(cfg.test_images),
+                           list(cfg.obj_ids), cfg.box_seed, cfg.device, cfg.pose_mode, progress=cfg.progress)
+    rep = evaluate(ds, read_results(path), EvalConfig(split=cfg.split, scene_ids=[cfg.scene_id],
+                                                      im_ids=list(cfg.test_images), obj_ids=list(cfg.obj_ids)))
+    write_json(d / "metrics.json", rep.to_json())
+    curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
+    return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
+
+
+def _gain(a: dict, b: dict) -> dict:
+    return {m: (b[m] - a[m]) if (m in a and m in b) else None for m in METRICS}
+
+
+def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra: dict, d: Path) -> dict:
+    import cv2
+
+    from ..eval.overlay import BLUE, GREEN, RED, pose_overlay, tile
+    from ..eval.plots import plot_recall_curves
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+
+    out = Path(cfg.out)
+    name = {"texpose": "TexPose", "pseudo": "pseudo-pose", "gt": "GT-fed"}[cfg.scheme]
+    m0, m1 = ev0["metrics"], ev1["metrics"]
+    metrics = {
+        "scheme": cfg.scheme, "loops": cfg.loops, "train_images": len(cfg.train_images),
+        "test_images": len(cfg.test_images),
+        "syn": m0, "selfsup": m1,
+        "gain": {"per_object": {k: _gain(m0["per_object"][k], v) for k, v in m1["per_object"].items()
+                                if k in m0["per_object"]},
+                 "mean": _gain(m0["mean"], m1["mean"])},
+        **extra,
+    }
+    write_json(d / "metrics.json", metrics)
+    shutil.copyfile(ev0["results"], d / "results_syn.csv")
+    shutil.copyfile(ev1["results"], d / "results_selfsup.csv")
+    curves = {}
+    for k in m1["per_object"]:
+        for tag, ev in (("syn", ev0), (name, ev1)):
+            if k in ev["curves"]:
+                th, r = ev["curves"][k]
+                curves[f"obj {k} {tag}"] = (np.asarray(th), np.asarray(r))
+    if curves:
+        plot_recall_curves(curves, d / "recall_add_s.png")
+    # overlays: GT green, before (synthetic-only) red | after blue
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    before = read_results(ev0["results"])
+    after = read_results(ev1["results"])
+    ims = sorted(cfg.test_images)
+    pick = [ims[i] for i in np.linspace(0, len(ims) - 1, min(cfg.overlay_frames, len(ims))).round().astype(int)]
+    casters = {oid: MeshRaycaster(load_mesh(ds.model_path(oid))) for oid in cfg.obj_ids}
+    tiles = []
+    for im in dict.fromkeys(pick):
+        rgb, K = scene.rgb(im), scene.camera(im).cam_K
+        gt = [(casters[g.obj_id], g.T_m2c, GREEN) for g in scene.gt.get(im, []) if g.obj_id in casters]
+        row = []
+        for ests, col, label in ((before, RED, "synthetic-only"), (after, BLUE, f"{name} (loop {cfg.loops})")):
+            items = gt + [(casters[e.obj_id], e.T_m2c, col) for e in ests if e.im_id == im and e.obj_id in casters]
+            img = pose_overlay(rgb, K, items)
+            cv2.putText(img, f"im {im}: {label}; GT green", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, col, 2,
+                        cv2.LINE_AA)
+            row.append(img)
+        write_image(d / "overlays" / f"{im:06d}.png", np.concatenate(row, 1))
+        tiles += row
+    if tiles:
+        small = [cv2.resize(t, (t.shape[1] // 2, t.shape[0] // 2), interpolation=cv2.INTER_AREA) for t in tiles]
+        write_image(d / "overlays" / "grid_before_after.png", tile(small, cols=2))
+    # the top-level outputs
+    for f in ("metrics.json", "results_syn.csv", "results_selfsup.csv", "recall_add_s.png"):
+        if (d / f).is_file():
+            shutil.copyfile(d / f, out / f)
+    if (d / "overlays").is_dir():
+        shutil.copytree(d / "overlays", out / "overlays", dirs_exist_ok=True)
+    return {"metrics": str(out / "metrics.json"), "mean_gain": metrics["gain"]["mean"]}
+
+
+# ---------------------------------------------------------------- the loop
+def _check_inputs(cfg: SelfSupConfig, ds: BopDataset) -> None:
+    """Clear errors before any work: images without a camera/photo, objects without a model."""
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    for name in ("train_images", "test_images"):
+        missing = [im for im in getattr(cfg, name) if im not in scene.cameras]
+        if missing:
+            raise DataError(f"{scene.path / 'scene_camera.json'}: {name} {missing[:10]} are not images of "
+                            f"scene {cfg.scene_id} ({len(scene.cameras)} images, ids {scene.image_ids[:5]}...)")
+    for oid in cfg.obj_ids:
+        ds.model_path(oid)
+    if ds.camera is None:
+        raise DataError(f"{ds.root / 'camera.json'}: needed (image size)")
+
+
+def run_selfsup(cfg: SelfSupConfig) -> dict:
+    """Run (or resume) the loop; returns a summary with the metrics and which stages ran."""
+    cfg.validate()
+    _threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_info(out, "selfsup", cfg, cfg.seed)
+    ds = BopDataset(cfg.dataset)
+    _check_inputs(cfg, ds)
+    runner = StageRunner(out)
+    base = {"dataset": str(Path(cfg.dataset).resolve()), "scene_id": cfg.scene_id, "split": cfg.split,
+            "obj_ids": list(cfg.obj_ids), "seed": cfg.seed, "device": cfg.device}
+    pose_net = {k: getattr(cfg, k) for k in ("input_size", "width", "patch_pnp", "batch_size", "views", "depth_mm")}
+
+    def run(name, key, fn):
+        def wrapped(d):
+            write_run_info(d, name.replace("/", "_"), {"stage": name, "key": key, "config": to_jsonable(cfg)},
+                           cfg.seed)
+            return fn(d)
+        return runner.run(name, key, wrapped), key_hash(key)
+
+    # (1)
+    if cfg.pose_model:
+        k1 = {**base, "pose_model": str(Path(cfg.pose_model).resolve()), "sha": file_hash(cfg.pose_model)}
+        pre, h_pre = run("pretrain", k1, lambda d: stage_given_model(cfg, d))
+    else:
+        k1 = {**base, **pose_net, "synth_crops": cfg.synth_crops, "minutes": cfg.pretrain_minutes,
+              "iterations": None if cfg.pretrain_minutes is not None else cfg.pretrain_iterations}
+        pre, h_pre = run("pretrain", k1, lambda d: stage_pretrain(cfg, ds, d))
+    ck, h_ck = pre["checkpoint"], h_pre
+    predict_key = {"train_images": sorted(cfg.train_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode}
+    ft_key = {"minutes": cfg.finetune_minutes,
+              "iterations": None if cfg.finetune_minutes is not None else cfg.finetune_iterations,
+              "crops_per_instance": cfg.finetune_crops_per_instance, "synth_crops": cfg.finetune_synth,
+              "batch_size": cfg.batch_size, "views": cfg.views, "depth_mm": cfg.depth_mm}
+    loops = []
+    for L in range(1, cfg.loops + 1):
+        p = f"loop{L}"
+        if cfg.scheme == "gt":
+            lab, h_lab = run(f"{p}/labels", {**base, "scheme": "gt", "train_images": sorted(cfg.train_images)},
+                             lambda d: stage_gt_labels(cfg, ds, d))
+        else:
+            lab, h_lab = run(f"{p}/labels", {**base, "model": h_ck, **predict_key},
+                             lambda d, ck=ck: stage_predict_labels(cfg, ds, ck, d))
+        rec = {"loop": L, "labels": lab["source"], "n_labels": {k: v["n"] for k, v in lab["per_object"].items()}}
+        if cfg.scheme == "pseudo":
+            ps, h_ps = run(f"{p}/pseudo", {"labels": h_lab, "evals": cfg.pseudo_evals, "scale": cfg.pseudo_scale},
+                           lambda d, lab=lab: stage_pseudo(cfg, ds, lab, d))
+            rec["refine"] = ps["refine"]
+            ft, h_ft = run(f"{p}/finetune", {**base, "init": h_ck, "pseudo": h_ps, **ft_key},
+                           lambda d, ck=ck, ps=ps: stage_finetune_pseudo(cfg, ds, ck, ps, pre, d))
+        else:
+            renders, h_r = {}, []
+            tex_key = {k: getattr(cfg, k) for k in ("texture_pretrain_iters", "texture_iters", "texture_crop_size",
+                                                    "texture_batch_images", "texture_width", "use_adv", "use_reg",
+                                                    "bake_resolution")}
+            ren_key = {k: getattr(cfg, k) for k in ("renders", "render_size", "render_pad", "render_samples",
+                                                    "render_denoise", "recipe", "backgrounds", "render_rot_deg",
+                                                    "render_lateral_mm", "render_depth_frac")}
+            rec["texture"] = {}
+            for oid in cfg.obj_ids:
+                lo = lab["per_object"][str(oid)]
+                tx, h_tx = run(f"{p}/texture/obj_{oid:06d}", {**base, "obj": oid, "labels": h_lab, **tex_key},
+                               lambda d, oid=oid, lo=lo: stage_texture(cfg, oid, lo, d))
+                rec["texture"][str(oid)] = tx.get("psnr_train_views_db")
+                rn, h_rn = run(f"{p}/render/obj_{oid:06d}", {**base, "obj": oid, "texture": h_tx, "loop": L,
+                                                             "labels": h_lab, **ren_key},
+                               lambda d, oid=oid, tx=tx, lo=lo: stage_render(cfg, ds, oid, tx["model"], lo["poses"],
+                                                                             L, d))
+                renders[oid] = rn
+                h_r.append(h_rn)
+            ft, h_ft = run(f"{p}/finetune", {**base, "init": h_ck, "renders": h_r, **ft_key},
+                           lambda d, ck=ck, renders=renders: stage_finetune_renders(cfg, ds, ck, renders, pre, d))
+        ck, h_ck = ft["checkpoint"], h_ft
+        loops.append(rec)
+    # (6)
+    ev_key = {**base, "test_images": sorted(cfg.test_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode}
+    ev0, h0 = run("eval/syn", {**ev_key, "model": h_pre}, lambda d: stage_eval(cfg, ds, pre["checkpoint"], d))
+    ev1, h1 = run("eval/selfsup", {**ev_key, "model": h_ck}, lambda d, ck=ck: stage_eval(cfg, ds, ck, d))
+    extra = {"loops_detail": loops, "checkpoints": {"syn": pre["checkpoint"], "selfsup": ck}}
+    rep, _ = run("report", {"syn": h0, "selfsup": h1, "scheme": cfg.scheme, "overlay_frames": cfg.overlay_frames,
+                            "out": str(out.resolve())},
+                 lambda d: stage_report(cfg, ds, ev0, ev1, extra, d))
+    metrics = read_json(out / "metrics.json")
+    return {"metrics": metrics, "ran": runner.ran, "skipped": runner.skipped,
+            "timings": read_json(out / "timings.json"), "table_syn": ev0.get("table"),
+            "table_selfsup": ev1.get("table")}
