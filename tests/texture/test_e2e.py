@@ -104,3 +104,15 @@ def test_cli_on_a_tiny_bop_dataset(scene, tmp_path, caplog):
         assert (out / name).is_file(), name
     f = load_texture_field(out / "texture.pt")
     assert f.lighting.weight.shape[0] == 3
+
+
+def test_pretraining_refuses_to_resume_another_configuration(scene, tmp_path):
+    from texpose.texture.field import FieldConfig
+    from texpose.texture.trainer import PretrainConfig, pretrain_geometry
+
+    cad = scene[0]
+    small = dict(iters=2, rays=64, n_views=2, view_size=16, progress=False)
+    pretrain_geometry(cad, PretrainConfig(field=FieldConfig(geo_depth=2, geo_width=16, geo_skip=1), **small), tmp_path)
+    with pytest.raises(ValueError, match="another field configuration"):
+        pretrain_geometry(cad, PretrainConfig(field=FieldConfig(geo_depth=2, geo_width=32, geo_skip=1), **small),
+                          tmp_path)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -163,6 +163,9 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
     start = 0
     if resume and ckpt is not None and ckpt.is_file():
         st = torch.load(ckpt, map_location=dev, weights_only=False)
+        if st.get("field_config") != asdict(fld.cfg):
+            raise ValueError(f"{ckpt}: pretrained with another field configuration; use another output "
+                             f"folder or start over without resuming")
         fld.load_state_dict(st["field"])
         if st.get("opt") is not None:
             opt.load_state_dict(st["opt"])
