@@ -127,6 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--texture-encoding", default=TextureConfig.texture_encoding,
                     choices=["pe", "hashgrid", "pe+hashgrid"])
     ap.add_argument("--static-pe-freqs", type=int, default=TextureConfig.static_pe_freqs)
+    ap.add_argument("--grid-cell-px", type=float, default=TextureConfig.grid_cell_px)
     ap.add_argument("--no-bake", action="store_true", help="skip baking the noisy-pose field")
     ap.add_argument("--bake-resolution", type=int, default=1024)
     ap.add_argument("--ablation", action="store_true", help="also E_adv/E_reg on/off with noisy poses")
@@ -230,6 +231,7 @@ def main(argv=None) -> int:
             cfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=adv, use_reg=reg,
                                 lr=args.lr, lr_end=args.lr / 10, lambda_transient=args.lambda_transient,
                                 texture_encoding=args.texture_encoding, static_pe_freqs=args.static_pe_freqs,
+                                grid_cell_px=args.grid_cell_px,
                                 bf16=True, seed=args.seed, progress=False, ckpt_every=0)
             tr = TextureTrainer(pre, dset, cfg, out / f"obj{obj}" / name)
             curve = []

@@ -113,6 +113,10 @@ def test_pretraining_refuses_to_resume_another_configuration(scene, tmp_path):
     cad = scene[0]
     small = dict(iters=2, rays=64, n_views=2, view_size=16, progress=False)
     pretrain_geometry(cad, PretrainConfig(field=FieldConfig(geo_depth=2, geo_width=16, geo_skip=1), **small), tmp_path)
-    with pytest.raises(ValueError, match="another field configuration"):
+    # texture-head settings do not matter to the pretrained part
+    fld = pretrain_geometry(cad, PretrainConfig(field=FieldConfig(geo_depth=2, geo_width=16, geo_skip=1,
+                                                                  grid_levels=3), **small), tmp_path)
+    assert fld.cfg.grid_levels == 3
+    with pytest.raises(ValueError, match="another geometry configuration"):
         pretrain_geometry(cad, PretrainConfig(field=FieldConfig(geo_depth=2, geo_width=32, geo_skip=1), **small),
                           tmp_path)

@@ -64,7 +64,8 @@ class TextureConfig:
     texture_encoding: str = "pe+hashgrid"  # 'pe' (the paper's), 'hashgrid' or both
     grid_levels: int = 8
     static_pe_freqs: int | None = None  # None: all of the geometry's PE frequencies
-    grid_max_res: int | None = None  # None: one cell per training-pixel footprint (grid_resolution_for)
+    grid_max_res: int | None = None  # None: from the training-pixel footprint (grid_resolution_for)
+    grid_cell_px: float = 1.0  # finest grid cell, in median training-pixel footprints
     pixel_rays: int = 256  # per image and step: full-resolution E_rec rays besides the patches
     scale_min_start: float = 0.8
     scale_min_end: float = 0.25
@@ -139,6 +140,10 @@ def _save(path: Path, obj: dict) -> None:
 
 
 # ---------------------------------------------------------------- stage 1
+# FieldConfig fields that shape the pretrained part (geometry branch + pre_head)
+_GEOMETRY_KEYS = ("geo_depth", "geo_width", "geo_skip", "xyz_freqs", "dir_freqs", "density_scale")
+
+
 def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | None = None,
                       pool: SyntheticRays | None = None, resume: bool = True) -> TextureField:
     """Train h_sigma (+ throw-away head) on exact CAD views. Writes ``OUT/pretrain.pt``.
@@ -163,10 +168,15 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
     start = 0
     if resume and ckpt is not None and ckpt.is_file():
         st = torch.load(ckpt, map_location=dev, weights_only=False)
-        if st.get("field_config") != asdict(fld.cfg):
-            raise ValueError(f"{ckpt}: pretrained with another field configuration; use another output "
-                             f"folder or start over without resuming")
-        fld.load_state_dict(st["field"])
+        old, new = st.get("field_config") or {}, asdict(fld.cfg)
+        if any(old.get(k) != new[k] for k in _GEOMETRY_KEYS):
+            raise ValueError(f"{ckpt}: pretrained with another geometry configuration "
+                             f"({ {k: old.get(k) for k in _GEOMETRY_KEYS} }); use another output folder "
+                             f"or start over without resuming")
+        # only the geometry branch and its throw-away head are pretrained: texture-head
+        # settings may have changed since
+        fld.load_state_dict({k: v for k, v in st["field"].items() if k.startswith(("geometry.", "pre_head."))},
+                            strict=False)
         if st.get("opt") is not None:
             opt.load_state_dict(st["opt"])
             sched.load_state_dict(st["sched"])
@@ -220,15 +230,16 @@ def texture_field_from_pretrained(pre: TextureField, n_images: int, **overrides)
     return fld.to(next(pre.parameters()).device)
 
 
-def grid_resolution_for(dataset: TextureDataset, radius_mm: float, lo: int = 32, hi: int = 2048) -> int:
-    """Finest hash-grid resolution with one cell per median training-pixel footprint.
+def grid_resolution_for(dataset: TextureDataset, radius_mm: float, cell_px: float = 1.0, lo: int = 32,
+                        hi: int = 2048) -> int:
+    """Finest hash-grid resolution with one cell per ``cell_px`` median training-pixel footprints.
 
     The grid spans 2 field units = 2 radius_mm; a crop pixel at the object's depth z
     covers z / f_crop mm. Finer cells would only be seen by single pixels of single
     views and learn their noise and pose error instead of texture.
     """
     fp = [v.T_m2c[2, 3] / v.K_crop[0, 0] for v in dataset.views]
-    return int(np.clip(round(2.0 * radius_mm / float(np.median(fp))), lo, hi))
+    return int(np.clip(round(2.0 * radius_mm / (cell_px * float(np.median(fp)))), lo, hi))
 
 
 class TextureTrainer:
@@ -250,7 +261,8 @@ class TextureTrainer:
             enc = {"texture_encoding": cfg.texture_encoding, "static_pe_freqs": cfg.static_pe_freqs}
             if "hashgrid" in cfg.texture_encoding:
                 enc.update(grid_levels=cfg.grid_levels,
-                           grid_max_res=cfg.grid_max_res or grid_resolution_for(dataset, pretrained.frame.radius_mm))
+                           grid_max_res=cfg.grid_max_res or grid_resolution_for(dataset, pretrained.frame.radius_mm,
+                                                                                cfg.grid_cell_px))
             self.field = texture_field_from_pretrained(pretrained.to(self.dev), len(dataset), **enc).to(self.dev)
             self.D = PatchDiscriminator(9, 64, cfg.patch).to(self.dev) if cfg.use_adv else None
         groups = [{"params": self.field.texture_params() + self.field.embedding_params(), "lr": cfg.lr}]
