@@ -37,7 +37,7 @@ class SamplerConfig:
     """Shell sampler settings (``shell_eps`` in field units)."""
 
     n_shell: int = 8
-    shell_eps: float = 0.08
+    shell_eps: float = 0.16
     n_front: int = 0
     box_scale: float = 1.25
 

@@ -43,7 +43,10 @@ class PretrainConfig:
     lambda_mask: float = 1.0  # official 0.1; stronger for the short CPU schedule
     lambda_depth: float = 1.0  # official 0.1
     lambda_free: float = 1.0  # not in the paper: empty space in front of the CAD surface
-    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(n_shell=8, n_front=8))
+    # a tight shell (0.08) while pretraining gives the sharpest surface; texture learning
+    # and renders use the wider default (0.16), which holds all of the frozen density
+    # (LM-O duck: median opacity of CAD-hit rays 0.90 -> 0.99)
+    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(n_shell=8, n_front=8, shell_eps=0.08))
     field: FieldConfig = field(default_factory=FieldConfig)
     bf16: bool = False
     device: str = "cpu"
