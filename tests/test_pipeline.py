@@ -115,6 +115,7 @@ def test_stage_skipped_when_current_rerun_when_changed_resumed_when_killed(tmp_p
     (tmp_path / "s1" / ".done.json").unlink()
     assert StageRunner(tmp_path).run("s1", {"x": 2}, lambda d: work(d, "d")) == {"value": "d"}
     assert (tmp_path / "s1" / "partial.txt").read_text() == "resumed"
+    assert json.loads((tmp_path / "timings.json").read_text())["s1"]["resumed"] is True
     # a failing stage leaves no done marker
     with pytest.raises(RuntimeError):
         StageRunner(tmp_path).run("s2", {}, lambda d: (_ for _ in ()).throw(RuntimeError("boom")))

@@ -92,6 +92,7 @@ class StageRunner:
                 self._timing(name, rec.get("wall_s", 0.0), True)
                 return rec.get("result")
         started = d / STARTED
+        resumed = False
         if d.exists():
             prev = None
             if started.is_file():
@@ -102,8 +103,10 @@ class StageRunner:
             if prev != h:  # another config's (or a finished stale) outputs: start over
                 log.info("stage %s: config changed (%s -> %s), re-running from scratch", name, prev, h)
                 shutil.rmtree(d)
-            elif marker.is_file():
-                marker.unlink()
+            else:  # a killed (or stale-marker) run of the same key: resume in place
+                resumed = True
+                if marker.is_file():
+                    marker.unlink()
         d.mkdir(parents=True, exist_ok=True)
         write_json(started, {"hash": h, "key": to_jsonable(key)})
         log.info("stage %s: running (hash %s)", name, h)
@@ -111,17 +114,20 @@ class StageRunner:
         result = to_jsonable(fn(d))
         wall = time.perf_counter() - t0
         write_json(marker, {"hash": h, "key": to_jsonable(key), "result": result, "wall_s": wall,
-                            "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                            "resumed": resumed, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
         self.records.append(StageRecord(name, h, result, wall, False))
-        self._timing(name, wall, False)
+        self._timing(name, wall, False, resumed)
         return result
 
-    def _timing(self, name: str, wall: float, skipped: bool) -> None:
+    def _timing(self, name: str, wall: float, skipped: bool, resumed: bool = False) -> None:
+        """OUT/timings.json: wall time of the run that finished the stage (a resumed stage: only the
+        part after the resume, flagged ``resumed``)."""
         p = self.out / "timings.json"
         t = read_json(p) if p.is_file() else {}
         prev = t.get(name, {})
         t[name] = {"wall_s": round(float(wall), 2), "last_run": "skipped" if skipped else "ran",
-                   "runs": int(prev.get("runs", 0)) + (0 if skipped else 1)}
+                   "runs": int(prev.get("runs", 0)) + (0 if skipped else 1),
+                   "resumed": bool(prev.get("resumed", False)) if skipped else resumed}
         write_json(p, t)
 
     @property
