@@ -126,7 +126,7 @@ def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: Sampler
             # change a ray's colour by at most skip_alpha each; skip their texture queries
             act = ((1.0 - torch.exp(-sigma * delta)) > skip_alpha).reshape(-1)
             ia = act.nonzero()[:, 0]
-            la = light if light.dim() == 1 else rep(light)[ia]
+            la = light if light.dim() == 1 else light[ia // S]  # per-ray code of each active sample
             rgb_a = field.static_rgb(feat[ia], xf[ia], enc[ia], df[ia], la).float()
             rgb_s = torch.zeros((R * S, 3), dtype=rgb_a.dtype, device=dev).index_copy(0, ia, rgb_a)
             rgb_s = rgb_s.reshape(R, S, 3)
