@@ -92,11 +92,12 @@ def bake_and_check(tr: TextureTrainer, mesh: Mesh, obj: int, out: Path, evaluate
     OBJ in Blender at a training pose against the field's own volume render there."""
     from benchmarks.bake import blender_render
     from texpose.bake import BakeConfig, NormalViewQuery, TrainingView, bake_field, coverage_from_views
+    from texpose.bake.job import field_radiance
 
     ds, fld = tr.ds, tr.field.eval()
     views = [TrainingView(v.T_m2c, v.K_crop, ds.crop_size, ds.crop_size, v.mask) for v in ds.views]
     t0 = time.perf_counter()
-    res = bake_field(mesh, NormalViewQuery(lambda p, d: fld.query_static(p, d)), BakeConfig(resolution=resolution),
+    res = bake_field(mesh, NormalViewQuery(field_radiance(fld)), BakeConfig(resolution=resolution),
                      out, obj, coverage=coverage_from_views(mesh, views), views=views)
     r = {"resolution": resolution, "bake_seconds": time.perf_counter() - t0}
     r.update(evaluate(cad_render(load_mesh(out / f"obj_{obj:06d}.obj"))))
@@ -127,6 +128,9 @@ def main(argv=None) -> int:
     ap.add_argument("--texture-encoding", default=TextureConfig.texture_encoding,
                     choices=["pe", "hashgrid", "pe+hashgrid"])
     ap.add_argument("--static-pe-freqs", type=int, default=TextureConfig.static_pe_freqs)
+    ap.add_argument("--view-dirs", action=argparse.BooleanOptionalAction, default=TextureConfig.static_view_dirs,
+                    help="static head sees the view direction (the paper); --no-view-dirs: view independent")
+    ap.add_argument("--static-colour", choices=("volume", "surface"), default=TextureConfig.static_colour)
     ap.add_argument("--grid-cell-px", type=float, default=TextureConfig.grid_cell_px)
     ap.add_argument("--no-bake", action="store_true", help="skip baking the noisy-pose field")
     ap.add_argument("--bake-resolution", type=int, default=1024)
@@ -231,6 +235,7 @@ def main(argv=None) -> int:
             cfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=adv, use_reg=reg,
                                 lr=args.lr, lr_end=args.lr / 10, lambda_transient=args.lambda_transient,
                                 texture_encoding=args.texture_encoding, static_pe_freqs=args.static_pe_freqs,
+                                static_view_dirs=args.view_dirs, static_colour=args.static_colour,
                                 grid_cell_px=args.grid_cell_px,
                                 bf16=True, seed=args.seed, progress=False, ckpt_every=0)
             tr = TextureTrainer(pre, dset, cfg, out / f"obj{obj}" / name)

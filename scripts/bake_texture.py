@@ -40,12 +40,21 @@ def parse_args(argv=None) -> argparse.Namespace:
     d.add_argument("--view-dirs", choices=("normal", "views"), default="normal",
                    help="view direction of the field queries: along the normal, or averaged over the "
                         "training views that saw the point")
+    d.add_argument("--radiance", choices=("render", "point"), default="render",
+                   help="texel colour: the static branch volume-rendered along the view ray through the "
+                        "texel's surface point (what the field's renders show), or the head at the point")
     g = ap.add_argument_group("training")
     g.add_argument("--pretrain-iters", type=int, help="geometric pretraining iterations (default 1000; demo 600)")
     g.add_argument("--iters", type=int, help="texture learning iterations (default 1000; demo 500)")
     g.add_argument("--texture-encoding", choices=("pe", "hashgrid", "pe+hashgrid"), default="pe+hashgrid",
                    help="position input of the static head: the paper's positional encoding, a hash grid "
                         "(fast to learn on CPU), or both")
+    g.add_argument("--static-view-dirs", action=argparse.BooleanOptionalAction, default=None,
+                   help="let the static head see the view direction (the paper). Default: off, a texture "
+                        "atlas cannot hold view-dependent colour")
+    g.add_argument("--static-colour", choices=("surface", "volume"),
+                   help="colour of a ray that hits the CAD: the static head at the hit point (default; the "
+                        "atlas then holds exactly what the field renders) or NeRF compositing of every sample")
     g.add_argument("--no-adv", action="store_true", help="disable the surfel-conditioned adversarial loss E_adv")
     g.add_argument("--no-reg", action="store_true", help="disable the synthetic-texture regulariser E_reg")
     g.add_argument("--vgg19-weights", help="torchvision VGG19 state dict for E_reg (default: VGG16 convs "
@@ -72,7 +81,9 @@ def main(argv=None) -> int:
     overrides = {k: v for k, v in (("pretrain_iters", a.pretrain_iters), ("iters", a.iters)) if v is not None}
     common = dict(use_adv=not a.no_adv, use_reg=not a.no_reg, vgg19_weights=a.vgg19_weights,
                   texture_encoding=a.texture_encoding,
-                  resume=not a.no_resume, view_dirs=a.view_dirs)
+                  resume=not a.no_resume, view_dirs=a.view_dirs, radiance=a.radiance)
+    common.update({k: v for k, v in (("static_view_dirs", a.static_view_dirs), ("static_colour", a.static_colour))
+                   if v is not None})
     try:
         if a.dataset is None:
             from texpose.demo import DemoConfig, run_demo

@@ -27,7 +27,8 @@ def test_demo_pipeline_tiny(tmp_path):
               "baked/obj_000001.obj", "baked/obj_000001.mtl", "baked/obj_000001.png", "baked/obj_000001.glb",
               "baked/obj_000001.ply", "baked/obj_000001_vc.ply", "baked/models_info.json", "baked/report.json"):
         assert (out / f).is_file(), f
-    assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo"}
+    assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
+                                   "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
     assert all(np.isfinite(v) for v in rep["psnr_db"].values())
     # the learner saw noisy poses only: initial poses differ from the rendered truth
     init = json.loads((out / "initial_poses.json").read_text())

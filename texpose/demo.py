@@ -80,7 +80,7 @@ def render_photos(cfg: DemoConfig, gt_model: Path, out: Path) -> Path:
 def run_demo(cfg: DemoConfig) -> dict:
     """Run the demo end to end; returns the report (also written to OUT/report.json)."""
     from .bake.job import LearnBakeConfig, render_textured, run_learn_bake
-    from .eval.image_metrics import masked_psnr
+    from .eval.image_metrics import masked_psnr, white_balanced
     from .texture.renders import image_grid
 
     t0 = time.perf_counter()
@@ -117,7 +117,8 @@ def run_demo(cfg: DemoConfig) -> dict:
     gt_mesh, cad_mesh = load_mesh(obj.gt_path), load_mesh(obj.cad_path)
     baked = load_mesh(out / "baked" / f"obj_{OBJ_ID:06d}.obj")
     casters = {k: MeshRaycaster(m) for k, m in (("gt", gt_mesh), ("cad", cad_mesh), ("baked", baked))}
-    scores = {k: [] for k in ("cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo")}
+    scores = {k: [] for k in ("cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
+                              "cad_vs_true_texture_wb", "baked_vs_true_texture_wb")}
     rows = []
     for im in test:
         T = scene.gt[im][0].T_m2c
@@ -130,12 +131,16 @@ def run_demo(cfg: DemoConfig) -> dict:
         scores["baked_vs_true_texture"].append(masked_psnr(r["baked"][0], r["gt"][0], m))
         scores["cad_vs_photo"].append(masked_psnr(r["cad"][0], photo, m))
         scores["baked_vs_photo"].append(masked_psnr(r["baked"][0], photo, m))
+        for k in ("cad", "baked"):  # up to the light's tint: albedo vs radiance under unknown light
+            scores[f"{k}_vs_true_texture_wb"].append(masked_psnr(white_balanced(r[k][0], r["gt"][0], m),
+                                                                 r["gt"][0], m))
         if len(rows) < 3:
             rows.append([photo, r["gt"][0], r["cad"][0], r["baked"][0]])
     write_image(out / "side_by_side.png", image_grid(rows))
     report = {
         "what": "PSNR (dB) inside the object on held-out photos at their true poses: unlit renders of the "
-                "baked atlas and of the CAD colours against the true texture and against the photos",
+                "baked atlas and of the CAD colours against the true texture and against the photos; *_wb: after "
+                "the per-channel gain that best fits the true texture (white balance)",
         "psnr_db": {k: float(np.mean(v)) for k, v in scores.items()},
         "psnr_db_per_view": {k: [float(x) for x in v] for k, v in scores.items()},
         "side_by_side": "side_by_side.png: photo | ground truth | CAD | learned (baked), held-out views",

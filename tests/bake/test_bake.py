@@ -146,3 +146,23 @@ def test_view_query_adapters(sphere):
     # max_views=1: the first view that saw the point only
     got1 = ViewAveragedQuery(fn, cov, max_views=1)(pts, n)
     np.testing.assert_allclose(got1[both], 0.5 + 0.4 * d1[both], atol=1e-5)
+
+
+def test_field_radiance_modes():
+    import torch
+
+    from texpose.bake.job import field_radiance
+    from texpose.texture.field import FieldConfig, TextureField
+    from texpose.texture.frame import FieldFrame
+    from texpose.texture.renders import surface_radiance
+
+    torch.manual_seed(0)
+    fld = TextureField(FieldConfig(geo_depth=2, geo_width=32, geo_skip=1, head_depth=1, head_width=32,
+                                   texture_encoding="pe"), FieldFrame((0.0, 0.0, 0.0), 50.0, (30.0, 30.0, 30.0)))
+    p = np.random.default_rng(0).uniform(-20, 20, (40, 3))
+    d = np.tile([0.0, 0.0, 1.0], (40, 1))
+    assert np.array_equal(field_radiance(fld, "point")(p, d), fld.query_static(p, d))
+    assert np.array_equal(field_radiance(fld, "render", lighting="zero")(p, d),
+                          surface_radiance(fld, p, d, lighting="zero"))
+    with pytest.raises(ValueError, match="radiance"):
+        field_radiance(fld, "splat")

@@ -126,3 +126,19 @@ def test_grid_resolution_follows_the_pixel_footprint():
     # median footprint 2 mm per pixel; the grid spans 2 * 50 mm -> 50 cells
     assert grid_resolution_for(ds, 50.0) == 50
     assert grid_resolution_for(ds, 1.0) == 32  # clamped
+
+
+def test_view_independent_static_head():
+    from dataclasses import replace
+
+    fr = FieldFrame((0.0, 0.0, 0.0), 50.0, (30.0, 30.0, 30.0))
+    pts = np.random.default_rng(1).uniform(-20, 20, (30, 3))
+    d1, d2 = np.tile([0.0, 0.0, 1.0], (30, 1)), np.tile([1.0, 0.0, 0.0], (30, 1))
+    torch.manual_seed(0)
+    on = TextureField(SMALL, fr)
+    assert np.abs(on.query_static(pts, d1) - on.query_static(pts, d2)).max() > 1e-4
+    off = TextureField(replace(SMALL, static_view_dirs=False), fr)
+    assert off.static.mlp[0].in_features == on.static.mlp[0].in_features - on.pe_d.out_dim(3)
+    assert np.array_equal(off.query_static(pts, d1), off.query_static(pts, d2))
+    # the setting survives a checkpoint
+    assert build_field(off.state()).cfg.static_view_dirs is False

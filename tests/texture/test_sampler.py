@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from texpose.geometry.raycast import MeshRaycaster
@@ -77,3 +78,83 @@ def test_skipping_empty_samples_keeps_the_rendering(pretrained, scene):
     b = render_rays(fld, rays, "static", SamplerConfig(), light, skip_alpha=0.0).full
     assert (a.rgb - b.rgb).abs().max() < 8 * 1e-4
     assert torch.equal(a.opacity, b.opacity)
+
+
+def test_surface_radiance_reproduces_the_field_render(pretrained, scene):
+    """Baking from renders: the static colour along each pixel's camera ray through its CAD
+    hit point is what render_view shows there (un-premultiplied)."""
+    import copy
+
+    from texpose.texture.renders import render_view, surface_radiance
+
+    cad, _, _, T_gt, _ = scene
+    fld = copy.deepcopy(pretrained)
+    fld.freeze_geometry()
+    caster = MeshRaycaster(cad)
+    T = T_gt[1]
+    fr = render_view(fld, caster, T, CAM_K, IMG_H, IMG_W)
+    gb = caster.render(T, CAM_K, IMG_H, IMG_W)
+    m = gb.hit & (fr.mask > 0.5)
+    p = gb.xyz_m[m]
+    c_m = -T[:3, :3].T @ T[:3, 3]  # camera centre in the model frame
+    d = p - c_m
+    rgb = surface_radiance(fld, p, d)
+    assert rgb.shape == (m.sum(), 3) and rgb.dtype == np.float32
+    assert np.abs(rgb - fr.rgb[m]).max() < 1e-3
+    # along another direction the colour changes (the static head sees PE(d)), and the point
+    # query is a different estimate than the shell integral
+    other = surface_radiance(fld, p, -gb.normal_c[m] @ T[:3, :3])
+    assert np.abs(other - rgb).max() > 1e-4
+    with pytest.raises(ValueError, match="points_m and view_dirs_m"):
+        surface_radiance(fld, p, d[:2])
+
+
+def test_surface_colour_renders_the_head_at_the_cad_hit(pretrained, scene):
+    """static_colour='surface': a CAD-hit pixel shows the static head at its hit point, so
+    the bake (a query at surface points) reproduces the renders; misses still composite."""
+    from texpose.texture.renders import render_view, surface_radiance
+    from texpose.texture.trainer import texture_field_from_pretrained
+
+    cad, _, _, T_gt, _ = scene
+    torch.manual_seed(0)
+    fld = texture_field_from_pretrained(pretrained, 4, static_colour="surface", static_view_dirs=False)
+    with torch.no_grad():  # a non-trivial head
+        for q in fld.static.parameters():
+            q.add_(0.3 * torch.randn_like(q))
+    caster = MeshRaycaster(cad)
+    T = T_gt[2]
+    fr = render_view(fld, caster, T, CAM_K, IMG_H, IMG_W)
+    gb = caster.render(T, CAM_K, IMG_H, IMG_W)
+    m = gb.hit & (fr.mask > 0.05)
+    p = gb.xyz_m[m]
+    normals = -gb.normal_c[m] @ T[:3, :3]
+    baked = fld.query_static(p, normals)  # any direction: view independent
+    assert np.abs(baked - fr.rgb[m]).max() < 1e-3
+    assert np.abs(surface_radiance(fld, p, normals) - baked).max() < 1e-6
+    assert fr.rgb[m].std() > 0.02
+    # the volume field differs from its point queries (the shell colour varies in depth)
+    vol = texture_field_from_pretrained(pretrained, 4, static_view_dirs=False)
+    vol.load_state_dict(fld.state_dict())
+    fv = render_view(vol, caster, T, CAM_K, IMG_H, IMG_W)
+    assert np.abs(fv.rgb[m] - baked).max() > 1e-2
+    # the paper's per-sample rendering still applies to rays that miss the CAD
+    assert fr.mask[~gb.hit].max() > 0 and torch.equal(torch.tensor(fr.mask), torch.tensor(fv.mask))
+    with pytest.raises(ValueError, match="static_colour"):
+        texture_field_from_pretrained(pretrained, 4, static_colour="splat")
+
+
+def test_unpremultiply_hits_and_fill_holes():
+    from texpose.texture.rays import _unpremultiply
+    from texpose.texture.volume import Composite
+
+    rgb = torch.tensor([[0.2, 0.1, 0.0], [0.0, 0.0, 0.0], [0.3, 0.3, 0.3]])
+    op = torch.tensor([0.5, 0.0, 0.5])
+    hit = torch.tensor([True, True, False])
+    c = Composite(rgb, op, torch.zeros(3), None, torch.zeros(3, 1))
+    fill = torch.tensor([[1.0, 1.0, 1.0], [0.6, 0.5, 0.4], [0.0, 0.0, 0.0]])
+    out = _unpremultiply(c, hit, fill).rgb
+    assert torch.allclose(out[0], torch.tensor([0.4, 0.2, 0.0]))   # colour / opacity
+    assert torch.allclose(out[1], fill[1])                          # a hole shows the fill colour
+    assert torch.equal(out[2], rgb[2])                              # misses stay on black
+    assert torch.equal(_unpremultiply(c, hit).rgb[1], torch.zeros(3))
+    assert torch.equal(out, _unpremultiply(c, hit, fill).rgb) and torch.equal(c.opacity, op)

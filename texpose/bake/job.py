@@ -44,6 +44,9 @@ class LearnBakeConfig:
     resolution: int | None = None       # None: from the training views' pixel footprint
     view_dirs: str = "normal"           # 'normal' or 'views' (averaged over views that saw a point)
     lighting: str | int | None = None   # static branch lighting code: None = mean
+    # 'render': volume-render the static branch along the view ray through each texel's
+    # surface point (what the field's images show); 'point': the head at the point only
+    radiance: str = "render"
     pretrain_iters: int = 1000
     iters: int = 1000
     crop_size: int = 128
@@ -53,12 +56,25 @@ class LearnBakeConfig:
     use_adv: bool = True
     use_reg: bool = True
     texture_encoding: str = "pe+hashgrid"
+    static_view_dirs: bool = False      # True: the static head sees the view direction (paper)
+    static_colour: str = "surface"      # CAD-hit rays take the head at their hit point; 'volume': NeRF
     vgg19_weights: str | None = None
     bf16: bool = True
     device: str = "cpu"
     seed: int = 0
     resume: bool = True
     preview_views: int = 4
+
+
+def field_radiance(field, radiance: str = "render", lighting: str | int | None = None):
+    """(points_m, view_dirs_m) -> RGB query of a texture field (see LearnBakeConfig.radiance)."""
+    from ..texture.renders import surface_radiance
+
+    if radiance == "render":
+        return lambda p, d: surface_radiance(field, p, d, lighting=lighting)
+    if radiance == "point":
+        return lambda p, d: field.query_static(p, d, lighting=lighting)
+    raise ValueError(f"radiance must be 'render' or 'point', got {radiance!r}")
 
 
 @dataclass
@@ -98,6 +114,8 @@ def _train_field(cfg: LearnBakeConfig, ds, out: Path):
     tr = TextureTrainer(pre, ds, TextureConfig(iters=cfg.iters, batch_images=cfg.batch_images,
                                                use_adv=cfg.use_adv, use_reg=cfg.use_reg,
                                                texture_encoding=cfg.texture_encoding,
+                                               static_view_dirs=cfg.static_view_dirs,
+                                               static_colour=cfg.static_colour,
                                                vgg19_weights=cfg.vgg19_weights, device=cfg.device,
                                                bf16=cfg.bf16, seed=cfg.seed), fdir)
     tr.train(resume=cfg.resume)
@@ -158,7 +176,7 @@ def run_learn_bake(cfg: LearnBakeConfig) -> LearnBakeResult:
     # bake: coverage from the training crops (initial poses, eroded masks)
     views = [TrainingView(v.T_m2c, v.K_crop, ds.crop_size, ds.crop_size, v.mask) for v in ds.views]
     cov = coverage_from_views(ds.mesh, views)
-    fn = lambda p, d: field.query_static(p, d, lighting=cfg.lighting)  # noqa: E731
+    fn = field_radiance(field, cfg.radiance, cfg.lighting)
     query = NormalViewQuery(fn) if cfg.view_dirs == "normal" else ViewAveragedQuery(fn, cov)
     res = bake_field(ds.mesh, query, BakeConfig(resolution=cfg.resolution), out, cfg.obj_id,
                      coverage=cov, views=views)

@@ -16,6 +16,18 @@ def masked_psnr(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> float
     return float(10 * np.log10(1.0 / max(mse, 1e-12)))
 
 
+def white_balanced(pred: np.ndarray, target: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``pred`` times the per-channel gain that best fits ``target`` over the mask (least
+    squares), clipped to [0, 1]: compares colours up to the light's overall tint and level,
+    which an albedo (ground truth) and radiance learned under unknown light differ by."""
+    p, t = _to_float(pred), _to_float(target)
+    m = np.asarray(mask, bool)
+    if not m.any():
+        raise ValueError("white_balanced: the mask is empty")
+    g = (p[m] * t[m]).sum(0) / np.maximum((p[m] ** 2).sum(0), 1e-12)
+    return np.clip(p * g, 0.0, 1.0)
+
+
 def masked_ssim(pred: np.ndarray, target: np.ndarray, mask: np.ndarray, window: int = 11) -> float:
     """Mean SSIM map (kornia, Gaussian window) over mask pixels."""
     p = torch.from_numpy(_to_float(pred)).permute(2, 0, 1)[None]

@@ -39,6 +39,10 @@ def add_learn_texture_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--texture-encoding", default="pe+hashgrid", choices=["pe", "hashgrid", "pe+hashgrid"],
                    help="what the static head sees of the position: the paper's positional encoding, a "
                    "hash grid (fast to learn on CPU, one cell per pixel footprint), or both")
+    p.add_argument("--static-view-dirs", action=argparse.BooleanOptionalAction, default=None,
+                   help="static head sees the view direction (the paper; default off: bakeable, view-independent)")
+    p.add_argument("--static-colour", default=None, choices=["surface", "volume"],
+                   help="CAD-hit rays: static head at the hit point (default) or NeRF compositing of every sample")
     p.add_argument("--no-adv", action="store_true", help="disable E_adv")
     p.add_argument("--no-reg", action="store_true", help="disable E_reg")
     p.add_argument("--vgg19-weights", default=None, help="torchvision VGG19 state dict for E_reg "
@@ -81,6 +85,8 @@ def run_learn_texture(args: argparse.Namespace) -> int:
     tcfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=not args.no_adv,
                          use_reg=not args.no_reg, vgg19_weights=args.vgg19_weights, device=args.device,
                          texture_encoding=args.texture_encoding,
+                         **{k: v for k, v in (("static_view_dirs", args.static_view_dirs),
+                                              ("static_colour", args.static_colour)) if v is not None},
                          bf16=bf16, seed=args.seed)
     tr = TextureTrainer(pre, ds, tcfg, out)
     tr.train(resume=not args.no_resume)

@@ -58,6 +58,14 @@ class FieldConfig:
     # the hash grid holding the detail, a few low ones extrapolate smoothly without
     # the high-frequency ringing short training leaves
     static_pe_freqs: int | None = None
+    # the static head sees PE(d) as in the paper; off, the learned texture is view
+    # independent: with noisy poses the view input mostly fits per-image misalignment
+    static_view_dirs: bool = True
+    # where a CAD-hit ray takes its static colour: 'volume' (NeRF: the head at every
+    # sample, composited) or 'surface' (the head at the ray's CAD hit point, composited
+    # with the same frozen weights). 'surface' makes the colour a function on the
+    # surface, so a texture atlas holds exactly what the renders show
+    static_colour: str = "volume"
     grid_features: int = 2
     grid_log2_table: int = 17
     grid_base_res: int = 16
@@ -172,6 +180,8 @@ class TextureField(nn.Module):
         if cfg.texture_encoding not in ("pe", "hashgrid", "pe+hashgrid"):
             raise ValueError(f"texture_encoding must be 'pe', 'hashgrid' or 'pe+hashgrid', "
                              f"got {cfg.texture_encoding!r}")
+        if cfg.static_colour not in ("volume", "surface"):
+            raise ValueError(f"static_colour must be 'volume' or 'surface', got {cfg.static_colour!r}")
         self.use_pe_x = cfg.texture_encoding != "hashgrid"
         k = cfg.xyz_freqs if cfg.static_pe_freqs is None else min(int(cfg.static_pe_freqs), cfg.xyz_freqs)
         # PE layout: [x (3), sin (n_freqs * 3), cos (n_freqs * 3)], lowest frequencies first
@@ -184,7 +194,8 @@ class TextureField(nn.Module):
             self.grid = HashGrid(cfg.grid_levels, cfg.grid_features, cfg.grid_log2_table, cfg.grid_base_res,
                                  cfg.grid_max_res)
             dt += self.grid.out_dim
-        self.static = StaticHead(W + dd + dt + cfg.lighting_dim, cfg.head_width, cfg.head_depth)
+        self.static = StaticHead(W + (dd if cfg.static_view_dirs else 0) + dt + cfg.lighting_dim, cfg.head_width,
+                                 cfg.head_depth)
         self.transient = TransientHead(W + cfg.transient_dim, cfg.head_width, cfg.head_depth,
                                        cfg.density_scale)
         n = max(int(cfg.n_images), 1)
@@ -210,7 +221,7 @@ class TextureField(nn.Module):
         light = light.expand(feat.shape[0], -1) if light.dim() == 1 else light
         if self.use_pe_x and len(self.pe_keep) < x_enc.shape[-1]:
             x_enc = x_enc[..., self.pe_keep]
-        parts = [feat, self.pe_d(d)] + ([x_enc] if self.use_pe_x else [])
+        parts = [feat] + ([self.pe_d(d)] if self.cfg.static_view_dirs else []) + ([x_enc] if self.use_pe_x else [])
         if self.grid is not None:
             parts.append(self.grid(x_f).to(feat.dtype))
         return self.static(torch.cat(parts + [light.to(feat.dtype)], -1))
@@ -290,8 +301,9 @@ class TextureField(nn.Module):
 def build_field(state: dict, device: str | torch.device = "cpu") -> TextureField:
     """Rebuild a field from :meth:`TextureField.state` (or a checkpoint holding one)."""
     try:
-        # checkpoints written before the hash grid existed used the positional encoding
-        cfg = FieldConfig(**{"texture_encoding": "pe", **state["field_config"]})
+        # what checkpoints written before these options existed used
+        old = {"texture_encoding": "pe", "static_view_dirs": True, "static_colour": "volume"}
+        cfg = FieldConfig(**{**old, **state["field_config"]})
         fr = state["frame"]
         frame = FieldFrame(tuple(fr["center_mm"]), float(fr["radius_mm"]), tuple(fr["half_extent_mm"]))
         field = TextureField(cfg, frame)

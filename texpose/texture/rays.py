@@ -7,7 +7,7 @@ shell sampler (or densely) and composites the chosen branch of the field.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -96,7 +96,7 @@ def sample_rays(field: TextureField, rays: RayBatch, sampler: SamplerConfig,
 def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: SamplerConfig,
                 light: torch.Tensor | None = None, transient: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, dense: int = 0,
-                bf16: bool = False, skip_alpha: float = 1e-4) -> RenderOut:
+                bf16: bool = False, skip_alpha: float = 1e-4, unpremultiply_hits: bool = True) -> RenderOut:
     """Render rays with the field.
 
     mode 'pretrain' (geometry + throw-away head), 'static' (static head with ``light``
@@ -104,6 +104,13 @@ def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: Sampler
     ``transient`` (R, D)). ``dense`` > 0 uses that many stratified samples through
     the box instead of the shell sampler (reference). With frozen geometry, the static
     head is queried only at samples whose static alpha exceeds ``skip_alpha`` (0: all).
+
+    ``unpremultiply_hits`` (static/texture modes): on rays that hit the CAD the colour is
+    divided by the ray's opacity, i.e. the weighted mean colour along the ray. The CAD
+    says the surface is there; where a short pretraining left the frozen density thin
+    (LM-O can, handle: 4 % of CAD-hit pixels below 0.5 opacity after 500 steps) the
+    black background would otherwise darken the render and the head could not make up
+    for it. Where the density is opaque (the usual case) nothing changes.
     """
     x_f, dirs, t, delta = sample_rays(field, rays, sampler, generator, dense)
     R, S = t.shape
@@ -120,19 +127,35 @@ def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: Sampler
         if light is None:
             light = field.lighting_code(None)
         rep = (lambda c: c if c.dim() == 1 else c.repeat_interleave(S, 0))
-        if geo_frozen and skip_alpha > 0:
+        surf = field.cfg.static_colour == "surface"
+        fill = None  # colour of CAD-hit rays where the frozen density has a hole (surface mode)
+        skip = geo_frozen and skip_alpha > 0
+        if skip or surf:
             # static colour only counts where the (frozen) static density is: the
             # weight of sample k is T_k * alpha_k, so samples with alpha_k <= skip_alpha
             # change a ray's colour by at most skip_alpha each; skip their texture queries
-            act = ((1.0 - torch.exp(-sigma * delta)) > skip_alpha).reshape(-1)
-            ia = act.nonzero()[:, 0]
+            act = ((1.0 - torch.exp(-sigma * delta)) > skip_alpha) if skip else torch.ones_like(sigma, dtype=torch.bool)
+            if surf:  # CAD-hit rays take one colour, at their hit point (below)
+                act &= ~rays.hit[:, None]
+            ia = act.reshape(-1).nonzero()[:, 0]
             la = light if light.dim() == 1 else light[ia // S]  # per-ray code of each active sample
             rgb_a = field.static_rgb(feat[ia], xf[ia], enc[ia], df[ia], la).float()
             rgb_s = torch.zeros((R * S, 3), dtype=rgb_a.dtype, device=dev).index_copy(0, ia, rgb_a)
             rgb_s = rgb_s.reshape(R, S, 3)
+            if surf:
+                ih = rays.hit.nonzero()[:, 0]
+                xh = field.frame.to_field(rays.o_m[ih] + rays.t_hit[ih, None] * rays.d_m[ih])
+                with torch.no_grad() if geo_frozen else contextlib.nullcontext():
+                    _, feat_h, enc_h = field.geometry_at(xh)
+                dh = rays.d_m[ih] / rays.d_m[ih].norm(dim=-1, keepdim=True)
+                rgb_h = field.static_rgb(feat_h, xh, enc_h, dh, light if light.dim() == 1 else light[ih]).float()
+                rgb_s = rgb_s.index_copy(0, ih, rgb_h[:, None].expand(-1, S, -1).to(rgb_s.dtype))
+                fill = torch.zeros((R, 3), dtype=rgb_s.dtype, device=dev).index_copy(0, ih, rgb_h.to(rgb_s.dtype))
         else:
             rgb_s = field.static_rgb(feat, xf, enc, df, rep(light)).float().reshape(R, S, 3)
         stat = composite(sigma, rgb_s, delta, t)
+        if unpremultiply_hits:
+            stat = _unpremultiply(stat, rays.hit, fill)
         if mode == "static":
             return RenderOut(stat, stat)
         if mode != "texture":
@@ -143,7 +166,20 @@ def render_rays(field: TextureField, rays: RayBatch, mode: str, sampler: Sampler
         rgb_t = rgb_t.float().reshape(R, S, 3)
         sig_t, beta_t = sig_t.float().reshape(R, S), beta_t.float().reshape(R, S)
     full = composite(sigma, rgb_s, delta, t, sig_t, rgb_t, beta_t, field.cfg.beta_min)
+    if unpremultiply_hits:
+        full = _unpremultiply(full, rays.hit, fill)
     return RenderOut(full, stat, sig_t)
+
+
+def _unpremultiply(c: Composite, hit: torch.Tensor, fill: torch.Tensor | None = None, eps: float = 1e-3
+                   ) -> Composite:
+    """rgb / opacity on rays with ``hit`` (the composite colour is <= opacity, so <= 1). Opacity
+    below ``eps`` is topped up to ``eps`` with the colour ``fill`` (R, 3) first (0 if None), so a
+    hole in the density shows ``fill`` instead of a blend towards black."""
+    op = c.opacity[:, None]
+    col = c.rgb if fill is None else c.rgb + (eps - op).clamp_min(0.0) * fill
+    rgb = torch.where(hit[:, None], col / op.clamp_min(eps), c.rgb)
+    return replace(c, rgb=rgb)
 
 
 @torch.no_grad()

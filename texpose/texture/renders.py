@@ -22,7 +22,8 @@ from .sampler import SamplerConfig
 
 @dataclass
 class FieldRender:
-    """rgb (H, W, 3) float32 [0, 1] on black; mask (H, W) float32 opacity; depth (H, W) mm (0 outside);
+    """rgb (H, W, 3) float32 [0, 1] (un-premultiplied on CAD hits, on black elsewhere); mask (H, W)
+    float32 opacity; depth (H, W) mm (0 outside);
     cad_hit (H, W) bool: CAD silhouette at the pose; cad_rgb (H, W, 3): CAD colours."""
 
     rgb: np.ndarray
@@ -60,6 +61,40 @@ def render_view(field: TextureField, caster: MeshRaycaster, T_m2c: np.ndarray, c
     return FieldRender(rgb, mask, depth, gb.hit, gb.color)
 
 
+@torch.no_grad()
+def surface_radiance(field: TextureField, points_m: np.ndarray, view_dirs_m: np.ndarray,
+                     lighting: str | int | None = None, sampler: SamplerConfig | None = None,
+                     chunk: int = 65536) -> np.ndarray:
+    """What the field's own renders show at CAD surface points: the static branch
+    volume-rendered along a ray through each point (shell around it, as
+    :func:`render_view`; CAD-hit rays are un-premultiplied by their opacity).
+
+    The point query :meth:`TextureField.query_static` reads the head at the surface
+    point only; the renders the field was trained with integrate the shell, whose colour
+    varies along depth, so baking from renders matches them (and the photos) better.
+    points_m (N, 3) mm on the CAD surface; view_dirs_m (N, 3) from the camera towards
+    the point. -> (N, 3) float32 RGB in [0, 1].
+    """
+    if field.cfg.static_colour == "surface":  # the renders show the head at the hit point itself
+        return field.query_static(points_m, view_dirs_m, lighting=lighting, chunk=chunk)
+    sampler = sampler or SamplerConfig()
+    p = torch.as_tensor(np.asarray(points_m), dtype=torch.float32)
+    d = torch.as_tensor(np.asarray(view_dirs_m), dtype=torch.float32)
+    if p.shape != d.shape or p.dim() != 2 or p.shape[1] != 3:
+        raise ValueError(f"points_m and view_dirs_m must both be (N, 3), got {tuple(p.shape)} and {tuple(d.shape)}")
+    d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    # start the ray just before the shell so no other part of the surface gets in front
+    t0 = 1.5 * sampler.shell_eps * field.frame.radius_mm
+    rays = RayBatch(p - t0 * d, d, torch.full((len(p),), t0), torch.ones(len(p), dtype=torch.bool))
+    dev = next(field.parameters()).device
+    was_training = field.training
+    field.eval()
+    out = render_rays_chunked(field, rays.to(dev), "static", sampler, light=field.lighting_code(lighting),
+                              chunk=chunk)
+    field.train(was_training)
+    return out.rgb.float().clamp(0, 1).cpu().numpy().astype(np.float32)
+
+
 def image_grid(rows: list[list[np.ndarray]], pad: int = 2) -> np.ndarray:
     """Tile equally sized float [0, 1] or uint8 RGB images into one uint8 image."""
     def u8(a):
@@ -94,4 +129,4 @@ def write_comparison_grid(path: str | Path, field: TextureField, caster: MeshRay
     return grid
 
 
-__all__ = ["FieldRender", "render_view", "image_grid", "write_comparison_grid", "RayBatch"]
+__all__ = ["FieldRender", "render_view", "surface_radiance", "image_grid", "write_comparison_grid", "RayBatch"]

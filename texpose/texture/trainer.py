@@ -67,6 +67,11 @@ class TextureConfig:
     texture_encoding: str = "pe+hashgrid"  # 'pe' (the paper's), 'hashgrid' or both
     grid_levels: int = 8
     static_pe_freqs: int | None = None  # None: all of the geometry's PE frequencies
+    # the paper's static head sees the view direction and is volume-rendered; the defaults
+    # make the learned colour a function on the CAD surface, which is what a texture atlas
+    # can hold (LM-O: same held-out PSNR, bake vs field render 24-32 -> 30-51 dB, see README)
+    static_view_dirs: bool = False      # True: the static head sees PE(d)
+    static_colour: str = "surface"      # 'volume': NeRF compositing of the head at every sample
     grid_max_res: int | None = None  # None: from the training-pixel footprint (grid_resolution_for)
     grid_cell_px: float = 1.0  # finest grid cell, in median training-pixel footprints
     pixel_rays: int = 256  # per image and step: full-resolution E_rec rays besides the patches
@@ -261,7 +266,8 @@ class TextureTrainer:
         self.out = Path(out_dir) if out_dir is not None else None
         with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
             torch.manual_seed(cfg.seed)
-            enc = {"texture_encoding": cfg.texture_encoding, "static_pe_freqs": cfg.static_pe_freqs}
+            enc = {"texture_encoding": cfg.texture_encoding, "static_pe_freqs": cfg.static_pe_freqs,
+                   "static_view_dirs": cfg.static_view_dirs, "static_colour": cfg.static_colour}
             if "hashgrid" in cfg.texture_encoding:
                 enc.update(grid_levels=cfg.grid_levels,
                            grid_max_res=cfg.grid_max_res or grid_resolution_for(dataset, pretrained.frame.radius_mm,
