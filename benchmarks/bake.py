@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolution", type=int, default=1024, help="atlas side in texels (default 1024)")
     ap.add_argument("--supersample", type=int, default=2, help="texel supersampling per axis (default 2)")
-    ap.add_argument("--supersample-mode", choices=("full", "edges"), default="full",
+    ap.add_argument("--supersample-mode", choices=("full", "edges"), default=BakeConfig.supersample_mode,
                     help="query every sub-texel (full) or only at chart borders (edges)")
     ap.add_argument("--field", choices=("mlp", "analytic"), default="mlp", help="stand-in field (default mlp)")
     ap.add_argument("--threads", type=int, default=None, help="torch/OpenCV threads (default: all cores)")

@@ -23,7 +23,8 @@ def box() -> Mesh:
 
 @pytest.fixture(scope="session")
 def baked_sphere(tmp_path_factory, sphere):
-    """The sphere baked with the analytic field at 256^2, every format exported."""
+    """The sphere baked with the analytic field at 256^2 (every sub-texel queried), every format exported."""
     out = tmp_path_factory.mktemp("bake")
-    res = bake_field(sphere, analytic_field, BakeConfig(resolution=256, progress=False), out, obj_id=3)
+    res = bake_field(sphere, analytic_field, BakeConfig(resolution=256, supersample_mode="full", progress=False), out,
+                     obj_id=3)
     return res, out

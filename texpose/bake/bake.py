@@ -59,7 +59,9 @@ class BakeConfig:
     nearest seen surface point). supersample_mode: 'full' queries every sub-texel
     (a box-filtered texture); 'edges' queries texels wholly inside a chart once, at
     the mean of their sub-texel points, and supersamples only the chart borders
-    (about 3x fewer field queries at 2x). formats: any of obj, glb, ply (BOP textured),
+    (about 3.7x fewer field queries at 2x; the default: a learned field's 1024^2 bake of the LM-O
+    duck took 53 s 'full' vs 17 s 'edges' on one thread, atlases 59.9 dB apart).
+    formats: any of obj, glb, ply (BOP textured),
     vc_ply (vertex colours; written as obj_XXXXXX_vc.ply), models_info.
     """
 
@@ -67,7 +69,7 @@ class BakeConfig:
     texel_oversample: float = 2.0
     padding: int = 4
     supersample: int = 2
-    supersample_mode: str = "full"
+    supersample_mode: str = "edges"
     fill_band_extra_px: int = 2
     batch_size: int = 1 << 16
     unseen: str = "cad"
