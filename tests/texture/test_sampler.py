@@ -80,21 +80,28 @@ def test_skipping_empty_samples_keeps_the_rendering(pretrained, scene):
     assert torch.equal(a.opacity, b.opacity)
 
 
+def _render_on_cad_hits(fld, cad, T, min_opacity: float):
+    """The field's render at T, the CAD G-buffer and its hit pixels where the field is opaque enough."""
+    from texpose.texture.renders import render_view
+
+    caster = MeshRaycaster(cad)
+    fr = render_view(fld, caster, T, CAM_K, IMG_H, IMG_W)
+    gb = caster.render(T, CAM_K, IMG_H, IMG_W)
+    return fr, gb, gb.hit & (fr.mask > min_opacity)
+
+
 def test_surface_radiance_reproduces_the_field_render(pretrained, scene):
     """Baking from renders: the static colour along each pixel's camera ray through its CAD
     hit point is what render_view shows there (un-premultiplied)."""
     import copy
 
-    from texpose.texture.renders import render_view, surface_radiance
+    from texpose.texture.renders import surface_radiance
 
     cad, _, _, T_gt, _ = scene
     fld = copy.deepcopy(pretrained)
     fld.freeze_geometry()
-    caster = MeshRaycaster(cad)
     T = T_gt[1]
-    fr = render_view(fld, caster, T, CAM_K, IMG_H, IMG_W)
-    gb = caster.render(T, CAM_K, IMG_H, IMG_W)
-    m = gb.hit & (fr.mask > 0.5)
+    fr, gb, m = _render_on_cad_hits(fld, cad, T, 0.5)
     p = gb.xyz_m[m]
     c_m = -T[:3, :3].T @ T[:3, 3]  # camera centre in the model frame
     d = p - c_m
@@ -112,7 +119,7 @@ def test_surface_radiance_reproduces_the_field_render(pretrained, scene):
 def test_surface_colour_renders_the_head_at_the_cad_hit(pretrained, scene):
     """static_colour='surface': a CAD-hit pixel shows the static head at its hit point, so
     the bake (a query at surface points) reproduces the renders; misses still composite."""
-    from texpose.texture.renders import render_view, surface_radiance
+    from texpose.texture.renders import surface_radiance
     from texpose.texture.trainer import texture_field_from_pretrained
 
     cad, _, _, T_gt, _ = scene
@@ -121,11 +128,8 @@ def test_surface_colour_renders_the_head_at_the_cad_hit(pretrained, scene):
     with torch.no_grad():  # a non-trivial head
         for q in fld.static.parameters():
             q.add_(0.3 * torch.randn_like(q))
-    caster = MeshRaycaster(cad)
     T = T_gt[2]
-    fr = render_view(fld, caster, T, CAM_K, IMG_H, IMG_W)
-    gb = caster.render(T, CAM_K, IMG_H, IMG_W)
-    m = gb.hit & (fr.mask > 0.05)
+    fr, gb, m = _render_on_cad_hits(fld, cad, T, 0.05)
     p = gb.xyz_m[m]
     normals = -gb.normal_c[m] @ T[:3, :3]
     baked = fld.query_static(p, normals)  # any direction: view independent
@@ -135,7 +139,7 @@ def test_surface_colour_renders_the_head_at_the_cad_hit(pretrained, scene):
     # the volume field differs from its point queries (the shell colour varies in depth)
     vol = texture_field_from_pretrained(pretrained, 4, static_view_dirs=False)
     vol.load_state_dict(fld.state_dict())
-    fv = render_view(vol, caster, T, CAM_K, IMG_H, IMG_W)
+    fv, _, _ = _render_on_cad_hits(vol, cad, T, 0.05)
     assert np.abs(fv.rgb[m] - baked).max() > 1e-2
     # the paper's per-sample rendering still applies to rays that miss the CAD
     assert fr.mask[~gb.hit].max() > 0 and torch.equal(torch.tensor(fr.mask), torch.tensor(fv.mask))
