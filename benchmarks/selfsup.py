@@ -44,12 +44,14 @@ NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox*", 1
 PRESETS = {
     "tiny": {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
              "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
-             "render_size": 64, "render_samples": 2, "finetune_minutes": None, "finetune_iterations": 20,
+             "pretrain_renders": 4, "render_size": 64, "render_samples": 2, "finetune_minutes": None,
+             "finetune_iterations": 20,
              "overlay_frames": 2, "pseudo_evals": 40},
     "cpu": {},
     "gpu": {"device": "cuda", "render_device": "cuda", "synth_crops": 20000, "input_size": 128, "width": 64,
             "pretrain_minutes": 90.0, "texture_pretrain_iters": 20000, "texture_iters": 20000,
-            "bake_resolution": 1024, "renders": 2000, "render_size": 256, "render_samples": 32,
+            "bake_resolution": 1024, "renders": 2000, "pretrain_renders": 5000, "render_size": 256,
+            "render_samples": 32,
             "render_denoise": "oidn", "finetune_minutes": 45.0},
 }
 METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}

@@ -8,8 +8,10 @@ crops of 1.5 x the GT box) and measures PSNR / SSIM over visible pixels (z-buffe
 the annotated models at GT, eroded 1 px), keeping only test images whose BOP
 visib_fract (from real depth, sees the unannotated benchvise) is not below the
 z-buffer's by more than 0.05. References measured in the same run: CAD vertex colours,
-mean colour, naive multi-view per-vertex colour average (noisy poses), and the learner
-trained with GT poses + GT masks. Optional ablation (E_adv / E_reg on/off).
+mean colour, naive multi-view per-vertex colour average (noisy poses), the learner
+trained with GT poses + GT masks, and a test-fit oracle: the per-vertex average of the
+test photos themselves at their GT poses, the best static vertex colours for this
+evaluation (it reads test data: a bound, not a method). Optional ablation (E_adv / E_reg on/off).
 
     python benchmarks/texture.py --objects 9 --iters 400 --pretrain-iters 400 --ablation
 
@@ -136,6 +138,8 @@ def main(argv=None) -> int:
     ap.add_argument("--bake-resolution", type=int, default=1024)
     ap.add_argument("--ablation", action="store_true", help="also E_adv/E_reg on/off with noisy poses")
     ap.add_argument("--no-gt-run", action="store_true", help="skip the GT-pose upper bound")
+    ap.add_argument("--references-only", action="store_true",
+                    help="only the references (CAD, mean, naive average, test-fit oracle): no training")
     ap.add_argument("--eval-every", type=int, default=0, help="evaluate the noisy run during training")
     ap.add_argument("--max-test", type=int, default=0, help="cap on test images (0 = all)")
     ap.add_argument("--threads", type=int, default=1)
@@ -184,7 +188,8 @@ def main(argv=None) -> int:
             real = crop.warp(scene.rgb(im)).astype(np.float32) / 255.0
             vis = cv2.erode(crop.warp(res.mask_visib.astype(np.uint8), cv2.INTER_NEAREST),
                             np.ones((3, 3), np.uint8)).astype(bool)
-            tests.append({"im": im, "T": T, "K": K, "crop": crop, "real": real, "vis": vis})
+            tests.append({"im": im, "T": T, "K": K, "crop": crop, "real": real, "vis": vis,
+                          "mask_full": res.mask_visib})
         if args.max_test:
             tests = tests[:args.max_test]
         print(f"obj {obj}: {len(train_ids)} train, {len(tests)}/{len(test_ids)} test images kept", flush=True)
@@ -211,7 +216,16 @@ def main(argv=None) -> int:
                                                     "img": rgb[im], "mask": inputs["noisy"][im][1]}
                                                    for im in train_ids])
         res_obj["naive_vertex_average_noisy"] = evaluate(cad_render(navg))
+        # oracle: per-vertex means of the TEST photos at their GT poses. The per-vertex mean is the
+        # MSE-optimal static colour, so this bounds what any static vertex texture can score here.
+        oracle = naive_vertex_average(mesh, caster, [{"T": t["T"], "K": t["K"], "img": scene.rgb(t["im"]),
+                                                      "mask": t["mask_full"]} for t in tests])
+        res_obj["oracle_test_fit"] = evaluate(cad_render(oracle))
         print(json.dumps({k: v for k, v in res_obj.items() if isinstance(v, dict)}), flush=True)
+        if args.references_only:
+            report["objects"][obj] = res_obj
+            write_json(out / "texture_benchmark.json", report)
+            continue
         # ---- pretraining (CAD only), shared by all runs of this object
         fcfg = FieldConfig(geo_depth=args.geo_depth, geo_width=args.geo_width, geo_skip=args.geo_depth // 2,
                            head_width=args.head_width)
@@ -277,11 +291,11 @@ def main(argv=None) -> int:
             write_image(Path(args.figures) / f"texture_obj{obj}_grid.png", image_grid(rows))
     # ---- summary table
     print("\nobject | CAD | mean | naive avg (noisy) | learned noisy | baked noisy | learned GT | "
-          "PSNR dB (SSIM)")
+          "test-fit oracle | PSNR dB (SSIM)")
     for obj, r in report["objects"].items():
         f = lambda k: f"{r[k]['psnr']:.2f} ({r[k]['ssim']:.3f})" if k in r else "-"  # noqa: E731
         print(f"{obj} | {f('cad_colours')} | {f('mean_colour')} | {f('naive_vertex_average_noisy')} | "
-              f"{f('noisy_adv_reg')} | {f('baked_noisy')} | {f('gt_adv_reg')}")
+              f"{f('noisy_adv_reg')} | {f('baked_noisy')} | {f('gt_adv_reg')} | {f('oracle_test_fit')}")
     print("\nobject | s/iter | train min | Blender render of the baked OBJ vs field (dB)")
     for obj, r in report["objects"].items():
         n = r.get("noisy_adv_reg", {})

@@ -18,7 +18,8 @@ LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 # tiny sizes: the whole loop for one object in about a minute on one core
 TINY = {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
         "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
-        "render_size": 64, "render_samples": 2, "finetune_minutes": None, "finetune_iterations": 20,
+        "pretrain_renders": 4, "render_size": 64, "render_samples": 2, "finetune_minutes": None,
+        "finetune_iterations": 20,
         "overlay_frames": 2, "pseudo_evals": 40, "threads": 1, "progress": False}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
 
@@ -143,6 +144,25 @@ def test_render_and_compare_refinement_recovers_a_perturbed_pose():
     assert rotation_error_deg(T[:3, :3][None], g.T_m2c[:3, :3][None])[0] < 6.0
 
 
+def test_pretraining_render_job_shows_the_cad_model_at_random_views(tmp_path):
+    """Stage (1)'s Blender job: the CAD model with its own colours, random upper-hemisphere views
+    at the configured distances, zoomed crops as the loop's renders; valid without Blender."""
+    from texpose.data.bop import BopDataset
+    from texpose.pipeline.loop import cad_render_job
+
+    cfg = config_from_dict(_base(tmp_path, pretrain_renders=7, depth_mm=[600, 900]))
+    ds = BopDataset(LMO)
+    job = cad_render_job(cfg, ds, 9, tmp_path / "r").validate()
+    assert job.num_frames == 7 and len(job.objects) == 1
+    obj = job.objects[0]
+    assert Path(obj.path) == ds.model_path(9) and obj.material.kind == "mesh" and obj.units == "mm"
+    assert job.pose.kind == "random" and job.pose.random.distance_mm == (600.0, 900.0)
+    assert job.pose.random.elevation_deg[0] == -10.0
+    assert job.crop.enabled and job.crop.size == cfg.render_size and job.recipe.name == cfg.recipe
+    # the loop's defaults: the Patch-PnP head and the hybrid pose
+    assert cfg.pose_mode == "hybrid" and cfg.patch_pnp
+
+
 # ---------------------------------------------------------------- end to end (real loop, tiny sizes)
 def _check_outputs(out: Path, n_test_instances: int):
     m = json.loads((out / "metrics.json").read_text())
@@ -184,7 +204,8 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys):
     from texpose.cli import main
 
     cfg_path, out, summary = texpose_run
-    stages = ["pretrain", "loop1/labels", "loop1/texture/obj_000009", "loop1/render/obj_000009", "loop1/finetune",
+    stages = ["cad_render/obj_000009", "pretrain", "loop1/labels", "loop1/texture/obj_000009",
+              "loop1/render/obj_000009", "loop1/finetune",
               "eval/syn", "eval/selfsup", "report"]
     assert summary["ran"] == stages and summary["skipped"] == []
     m, t = _check_outputs(out, n_test_instances=4)

@@ -7,6 +7,7 @@ Default sizes are chosen so that one loop for one object fits in about an hour o
 size                   CPU default  larger settings for a GPU (``device: cuda``)
 =====================  ==========  ===================================================
 synth_crops            3000         20000 ray-cast crops per object
+pretrain_renders       1000         5000 Blender renders of the CAD model (its own colours)
 input_size / width     64 / 32      128 / 64 (or 256 / 64, GDR-Net's crop)
 pretrain_minutes       15           60-120 (or ``pretrain_iterations``)
 texture_pretrain_iters 600          50000 (official E_pre)
@@ -73,14 +74,15 @@ class SelfSupConfig:
     threads: int = 1                     # torch / OpenCV / Blender threads
     seed: int = 0
     box_seed: int = 0                    # seed of the jittered GT boxes (same for every method)
-    pose_mode: str = "pnp"               # pnp | head | hybrid (head/hybrid need patch_pnp)
-    # (1) pretraining on ray-cast crops of the CAD models
+    pose_mode: str = "hybrid"            # pnp | head | hybrid (head/hybrid need patch_pnp)
+    # (1) pretraining on ray-cast crops and Blender renders of the CAD models
     input_size: int = 64
     width: int = 32
-    patch_pnp: bool = False
+    patch_pnp: bool = True               # the head's translation halves the depth error on LM-O (hybrid)
     synth_crops: int = 3000              # per object
     views: str = "upper"                 # sphere | upper (LineMOD convention)
     depth_mm: tuple[float, float] = (550.0, 1250.0)
+    pretrain_renders: int = 1000         # Blender renders per object of the CAD model with its own colours
     pretrain_minutes: float | None = 15.0
     pretrain_iterations: int = 20000     # used when pretrain_minutes is null
     batch_size: int = 32
@@ -148,6 +150,8 @@ class SelfSupConfig:
             errs.append(f"input_size: must be a multiple of 32, got {self.input_size}")
         if self.pose_model is None and self.synth_crops < 1:
             errs.append("synth_crops: must be >= 1 to pretrain (or give pose_model)")
+        if self.pretrain_renders < 0:
+            errs.append(f"pretrain_renders: must be >= 0, got {self.pretrain_renders}")
         if self.renders < 1 and self.scheme != "pseudo":
             errs.append(f"renders: must be >= 1, got {self.renders}")
         if errs:

@@ -1,7 +1,8 @@
 """The TexPose self-supervision loop (paper sections 3.2 and 4) as cached stages.
 
 OUT/
-  pretrain/                  (1) f_theta on ray-cast crops of the CAD models (or the given checkpoint)
+  cad_render/obj_KKKKKK/     (1) Blender views of the CAD model with its own colours (random views, exact labels)
+  pretrain/                  (1) f_theta on them + ray-cast crops of the CAD models (or the given checkpoint)
   loopK/labels/              (2) predicted poses + visible masks on the train images (jittered GT boxes);
                                  scheme 'gt': the GT poses + z-buffered GT masks (upper bound, the ONLY
                                  place ground truth feeds training)
@@ -62,11 +63,28 @@ def _synth(cfg: SelfSupConfig, ds: BopDataset):
     return synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm))
 
 
-def stage_pretrain(cfg: SelfSupConfig, ds: BopDataset, d: Path) -> dict:
+def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
+    """Blender views of the CAD model with its own colours for pretraining (the paper's synthetic
+    data): random views over the upper hemisphere at the LM-O distances, the loop's recipe."""
+    from ..render.spec import MaterialSpec, ObjectSpec, PoseSource, RandomViews
+
+    job = render_job(cfg, ds, oid, str(ds.model_path(oid)), None, 0, d)
+    job.objects = [ObjectSpec(path=str(ds.model_path(oid)), obj_id=oid, material=MaterialSpec(kind="mesh"))]
+    job.num_frames, job.seed = cfg.pretrain_renders, cfg.seed + 500 + oid
+    lo = -10.0 if cfg.views == "upper" else -89.0
+    job.pose = PoseSource(kind="random", random=RandomViews(distance_mm=tuple(cfg.depth_mm), elevation_deg=(lo, 89.0),
+                                                            inplane_deg=(-45.0, 45.0)))
+    return job
+
+
+def stage_pretrain(cfg: SelfSupConfig, ds: BopDataset, renders: dict[int, dict], d: Path) -> dict:
     from ..pose.run import train_pose
 
     tc = _pose_train_config(cfg, cfg.pretrain_minutes, cfg.pretrain_iterations, cfg.synth_crops)
-    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), resume=True, progress=cfg.progress)
+    data = _render_dataset(renders, d / "data") if renders else None
+    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), data, "train_pbr",
+                    list(range(sum(len(r["chunks"]) for r in renders.values()))) if renders else None,
+                    cfg.finetune_crops_per_instance, resume=True, progress=cfg.progress)
     return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
 
 
@@ -199,12 +217,12 @@ def stage_texture(cfg: SelfSupConfig, oid: int, lab: dict, d: Path) -> dict:
 
 
 # ---------------------------------------------------------------- (4) render
-def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str, loop: int, d: Path):
+def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str | None, loop: int, d: Path):
     from ..render.spec import (CameraSpec, CropSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RecipeSpec,
                                RenderSettings)
 
     scene = ds.scene(cfg.scene_id, cfg.split)
-    ims = sorted({e.im_id for e in read_results(poses_csv)})
+    ims = sorted({e.im_id for e in read_results(poses_csv)}) if poses_csv else None
     cam = ds.camera
     if cam is None:
         raise DataError(f"{ds.root / 'camera.json'}: needed for the render resolution")
@@ -224,14 +242,17 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
                               threads=cfg.threads or 0, coords=False))
 
 
-def stage_render(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str, loop: int,
+def stage_render(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str | None, poses_csv: str | None, loop: int,
                  d: Path) -> dict:
+    """Blender renders of the baked model at poses matched to the labels, or (``model`` None)
+    of the CAD model at random views for pretraining."""
     from ..render.runner import run_job
 
-    job = render_job(cfg, ds, oid, model, poses_csv, loop, d)
+    job = (render_job(cfg, ds, oid, model, poses_csv, loop, d) if model is not None
+           else cad_render_job(cfg, ds, oid, d))
     out = run_job(job, workers=1, threads=cfg.threads, progress=cfg.progress)
     chunks = sorted(p for p in (Path(out) / job.split).iterdir() if p.is_dir())
-    return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": cfg.renders}
+    return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": job.num_frames}
 
 
 # ---------------------------------------------------------------- (5) fine-tune
@@ -261,16 +282,22 @@ def _finetune(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path, trai
     return {"checkpoint": str(ck)}
 
 
-def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, renders: dict[int, dict],
-                           pretrain: dict, d: Path) -> dict:
-    """Fine-tune on the Blender renders of every object (one BOP scene per rendered chunk)."""
-    data = d / "data"
+def _render_dataset(renders: dict[int, dict], data: Path) -> Path:
+    """A BOP dataset root whose train_pbr scenes link every rendered chunk of every object."""
     k = 0
-    for oid in cfg.obj_ids:
+    for oid in sorted(renders):
         for c in renders[oid]["chunks"]:
             _link(Path(c), data / "train_pbr" / f"{k:06d}")
             k += 1
-    return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", list(range(k)), pretrain)
+    return data
+
+
+def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, renders: dict[int, dict],
+                           pretrain: dict, d: Path) -> dict:
+    """Fine-tune on the Blender renders of every object (one BOP scene per rendered chunk)."""
+    data = _render_dataset(renders, d / "data")
+    n = sum(len(r["chunks"]) for r in renders.values())
+    return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", list(range(n)), pretrain)
 
 
 def stage_finetune_pseudo(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, pseudo: dict, pretrain: dict,
@@ -422,9 +449,18 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
         k1 = {**base, "pose_model": str(Path(cfg.pose_model).resolve()), "sha": file_hash(cfg.pose_model)}
         pre, h_pre = run("pretrain", k1, lambda d: stage_given_model(cfg, d))
     else:
+        cad_renders, h_cr = {}, []
+        if cfg.pretrain_renders > 0:
+            cr_key = {k: getattr(cfg, k) for k in ("pretrain_renders", "render_size", "render_pad", "render_samples",
+                                                   "render_denoise", "recipe", "backgrounds", "views", "depth_mm")}
+            for oid in cfg.obj_ids:
+                cad_renders[oid], h = run(f"cad_render/obj_{oid:06d}", {**base, "obj": oid, **cr_key},
+                                          lambda d, oid=oid: stage_render(cfg, ds, oid, None, None, 0, d))
+                h_cr.append(h)
         k1 = {**base, **pose_net, "synth_crops": cfg.synth_crops, "minutes": cfg.pretrain_minutes,
-              "iterations": None if cfg.pretrain_minutes is not None else cfg.pretrain_iterations}
-        pre, h_pre = run("pretrain", k1, lambda d: stage_pretrain(cfg, ds, d))
+              "iterations": None if cfg.pretrain_minutes is not None else cfg.pretrain_iterations,
+              "cad_renders": h_cr, "crops_per_instance": cfg.finetune_crops_per_instance}
+        pre, h_pre = run("pretrain", k1, lambda d: stage_pretrain(cfg, ds, cad_renders, d))
     ck, h_ck = pre["checkpoint"], h_pre
     predict_key = {"train_images": sorted(cfg.train_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode}
     ft_key = {"minutes": cfg.finetune_minutes,
