@@ -65,26 +65,25 @@ def _synth(cfg: SelfSupConfig, ds: BopDataset):
 
 def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
     """Blender views of the CAD model with its own colours for pretraining (the paper's synthetic
-    data): random views over the upper hemisphere at the LM-O distances, the loop's recipe."""
+    data): random views over the upper hemisphere at the LM-O distances; camera, crops, recipe and
+    render settings as the loop's own renders (:func:`render_job`)."""
     from ..render.spec import MaterialSpec, ObjectSpec, PoseSource, RandomViews
 
-    job = render_job(cfg, ds, oid, str(ds.model_path(oid)), None, 0, d)
-    job.objects = [ObjectSpec(path=str(ds.model_path(oid)), obj_id=oid, material=MaterialSpec(kind="mesh"))]
-    job.num_frames, job.seed = cfg.pretrain_renders, cfg.seed + 500 + oid
     lo = -10.0 if cfg.views == "upper" else -89.0
-    job.pose = PoseSource(kind="random", random=RandomViews(distance_mm=tuple(cfg.depth_mm), elevation_deg=(lo, 89.0),
-                                                            inplane_deg=(-45.0, 45.0)))
-    return job
+    views = RandomViews(distance_mm=tuple(cfg.depth_mm), elevation_deg=(lo, 89.0), inplane_deg=(-45.0, 45.0))
+    return replace(render_job(cfg, ds, oid, str(ds.model_path(oid)), None, 0, d),
+                   objects=[ObjectSpec(path=str(ds.model_path(oid)), obj_id=oid, material=MaterialSpec(kind="mesh"))],
+                   num_frames=cfg.pretrain_renders, seed=cfg.seed + 500 + oid,
+                   pose=PoseSource(kind="random", random=views))
 
 
 def stage_pretrain(cfg: SelfSupConfig, ds: BopDataset, renders: dict[int, dict], d: Path) -> dict:
     from ..pose.run import train_pose
 
     tc = _pose_train_config(cfg, cfg.pretrain_minutes, cfg.pretrain_iterations, cfg.synth_crops)
-    data = _render_dataset(renders, d / "data") if renders else None
-    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), data, "train_pbr",
-                    list(range(sum(len(r["chunks"]) for r in renders.values()))) if renders else None,
-                    cfg.finetune_crops_per_instance, resume=True, progress=cfg.progress)
+    data, scenes = _render_dataset(renders, d / "data") if renders else (None, None)
+    ck = train_pose(tc, ds.root, d, _synth(cfg, ds), data, "train_pbr", scenes, cfg.finetune_crops_per_instance,
+                    resume=True, progress=cfg.progress)
     return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
 
 
@@ -242,14 +241,10 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
                               threads=cfg.threads or 0, coords=False))
 
 
-def stage_render(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str | None, poses_csv: str | None, loop: int,
-                 d: Path) -> dict:
-    """Blender renders of the baked model at poses matched to the labels, or (``model`` None)
-    of the CAD model at random views for pretraining."""
+def stage_render(cfg: SelfSupConfig, job) -> dict:
+    """Run a Blender job (:func:`render_job`, :func:`cad_render_job`); its chunks are BOP scenes."""
     from ..render.runner import run_job
 
-    job = (render_job(cfg, ds, oid, model, poses_csv, loop, d) if model is not None
-           else cad_render_job(cfg, ds, oid, d))
     out = run_job(job, workers=1, threads=cfg.threads, progress=cfg.progress)
     chunks = sorted(p for p in (Path(out) / job.split).iterdir() if p.is_dir())
     return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": job.num_frames}
@@ -282,22 +277,22 @@ def _finetune(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path, trai
     return {"checkpoint": str(ck)}
 
 
-def _render_dataset(renders: dict[int, dict], data: Path) -> Path:
-    """A BOP dataset root whose train_pbr scenes link every rendered chunk of every object."""
+def _render_dataset(renders: dict[int, dict], data: Path) -> tuple[Path, list[int]]:
+    """A BOP dataset root whose train_pbr scenes link every rendered chunk of every object,
+    and the ids of those scenes."""
     k = 0
     for oid in sorted(renders):
         for c in renders[oid]["chunks"]:
             _link(Path(c), data / "train_pbr" / f"{k:06d}")
             k += 1
-    return data
+    return data, list(range(k))
 
 
 def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, renders: dict[int, dict],
                            pretrain: dict, d: Path) -> dict:
     """Fine-tune on the Blender renders of every object (one BOP scene per rendered chunk)."""
-    data = _render_dataset(renders, d / "data")
-    n = sum(len(r["chunks"]) for r in renders.values())
-    return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", list(range(n)), pretrain)
+    data, scenes = _render_dataset(renders, d / "data")
+    return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", scenes, pretrain)
 
 
 def stage_finetune_pseudo(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, pseudo: dict, pretrain: dict,
@@ -455,7 +450,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                                                    "render_denoise", "recipe", "backgrounds", "views", "depth_mm")}
             for oid in cfg.obj_ids:
                 cad_renders[oid], h = run(f"cad_render/obj_{oid:06d}", {**base, "obj": oid, **cr_key},
-                                          lambda d, oid=oid: stage_render(cfg, ds, oid, None, None, 0, d))
+                                          lambda d, oid=oid: stage_render(cfg, cad_render_job(cfg, ds, oid, d)))
                 h_cr.append(h)
         k1 = {**base, **pose_net, "synth_crops": cfg.synth_crops, "minutes": cfg.pretrain_minutes,
               "iterations": None if cfg.pretrain_minutes is not None else cfg.pretrain_iterations,
@@ -499,8 +494,8 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                 rec["texture"][str(oid)] = tx.get("psnr_train_views_db")
                 rn, h_rn = run(f"{p}/render/obj_{oid:06d}", {**base, "obj": oid, "texture": h_tx, "loop": L,
                                                              "labels": h_lab, **ren_key},
-                               lambda d, oid=oid, tx=tx, lo=lo: stage_render(cfg, ds, oid, tx["model"], lo["poses"],
-                                                                             L, d))
+                               lambda d, oid=oid, tx=tx, lo=lo: stage_render(
+                                   cfg, render_job(cfg, ds, oid, tx["model"], lo["poses"], L, d)))
                 renders[oid] = rn
                 h_r.append(h_rn)
             ft, h_ft = run(f"{p}/finetune", {**base, "init": h_ck, "renders": h_r, **ft_key},
