@@ -50,6 +50,8 @@ def test_config_types_defaults_and_id_files(tmp_path):
     ({"scheme": "magic"}, "scheme: 'magic' not in"),
     ({"test_images": [3, 99]}, r"overlap: \[3\]"),
     ({"depth_mm": [1, 2, 3]}, r"depth_mm: expected a \[lo, hi\] pair"),
+    ({"render_occluders": [0.5, 2]}, r"render_occluders: expected a \[lo, hi\] pair of integers"),
+    ({"render_occluders": [3, 1]}, r"render_occluders: need 0 <= lo <= hi <= 8"),
 ])
 def test_config_errors_name_the_file_and_key(tmp_path, patch, msg):
     p = tmp_path / "bad.json"
@@ -159,6 +161,7 @@ def test_pretraining_render_job_shows_the_cad_model_at_random_views(tmp_path):
     assert job.pose.kind == "random" and job.pose.random.distance_mm == (600.0, 900.0)
     assert job.pose.random.elevation_deg[0] == -10.0
     assert job.crop.enabled and job.crop.size == cfg.render_size and job.recipe.name == cfg.recipe
+    assert job.recipe.params == {"occluders": [0, 2]}  # LM-O-like occlusion, as the loop's own renders
     # the loop's defaults: the Patch-PnP head and the hybrid pose
     assert cfg.pose_mode == "hybrid" and cfg.patch_pnp
 

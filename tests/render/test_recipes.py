@@ -19,6 +19,9 @@ def test_recipe(recipe, tiny_job, gen_mesh_path, lmo_root, bg_folder):
             {"path": str(gen_mesh_path), "obj_id": 100, "material": {"kind": "pbr", "roughness": [0.2, 0.9],
                                                                      "metallic": [0.0, 0.5]}}]
     params = {"distractors": [4, 4], "occluders": [1, 1]} if recipe == "room" else {}
+    if recipe == "hdri":  # one occluder straight in front of object 0, near enough to the camera to fit
+        params = {"occluders": [1, 1], "occluder_offset_frac": [0.0, 0.2], "occluder_depth_frac": [0.5, 0.6],
+                  "occluder_size_mm": [20.0, 25.0]}
     d = tiny_job(objs, num_frames=2, recipe={"name": recipe, "images": str(bg_folder), "params": params},
                  pose={"random": {"distance_mm": [300.0, 400.0], "objects_per_frame": 2, "scatter_mm": 80.0}})
     out = run_job(job_from_dict(d).validate(), progress=False)
@@ -53,5 +56,8 @@ def test_recipe(recipe, tiny_job, gen_mesh_path, lmo_root, bg_folder):
             assert rgb[bg].std() > 1.0 and rec["scene"]["world"]["path"].endswith(".exr")
         if recipe == "room":  # closed room: every pixel has depth; distractors/occluders exist
             assert (depth > 0).all()
-    if recipe == "room":  # an occluder or distractor hides part of a target in some frame
+    if recipe in ("room", "hdri"):  # an occluder or distractor hides part of a target in some frame
         assert any(i.visib_fract < 0.999 for im in infos for i in infos[im])
+    if recipe == "hdri":
+        assert all(sum(d["occluder"] for d in read_json(chunk / ".done" / f"{im:06d}.json")["scene"]["distractors"])
+                   == 1 for im in gts)

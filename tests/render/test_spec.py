@@ -128,6 +128,30 @@ def test_recipes_sample_plain_data(bg_folder):
         assert np.linalg.norm(np.array(d["T"])[:3, 3]) > 50.0 + 0.5 * d["size_mm"]
     with pytest.raises(JobError, match="unknown parameter"):
         load_recipe("hdri", {"strenght": 1})
+    with pytest.raises(JobError, match="at most 16"):
+        load_recipe("room", {"distractors": [8, 12], "occluders": [0, 5]})
+
+
+@pytest.mark.parametrize("name", ["black", "plain", "hdri", "images"])
+def test_recipes_place_occluders_between_camera_and_target(name, bg_folder):
+    """Every recipe can put occluders in front of the target (none by default: old plans unchanged)."""
+    cam = np.array([0.0, -600.0, 300.0])
+    ctx = RecipeContext([(np.zeros(3), 50.0)], cam, -cam / np.linalg.norm(cam), np.array([0.0, 0.0, 1.0]), -40.0)
+    hdris, imgs = bundled_hdris(), sorted(bg_folder.glob("*.png"))
+    plain = sample_scene(load_recipe(name), None, ctx, np.random.default_rng(0), hdris, imgs)
+    assert plain["distractors"] == []
+    rng = np.random.default_rng(0)
+    occ = [d for _ in range(20) for d in sample_scene(load_recipe(name, {"occluders": [2, 2]}), None, ctx, rng,
+                                                       hdris, imgs)["distractors"]]
+    assert 20 <= len(occ) <= 40 and all(d["occluder"] for d in occ)  # a few rejected when too close
+    depth = np.linalg.norm(cam)
+    for d in occ:
+        p = np.array(d["T"])[:3, 3]
+        along = (p - cam) @ (-cam / depth)
+        assert 0.5 * depth < along < 0.9 * depth  # occluder_depth_frac [0.55, 0.85]
+        assert np.linalg.norm(p) > 50.0 + 0.87 * d["size_mm"]  # never inside the target's sphere
+        lateral = np.linalg.norm(p - cam - along * (-cam / depth))
+        assert lateral < 1.5 * 50.0  # offset_frac <= 1.4 of the target radius: it covers part of the view
 
 
 def test_planner_poses_from_results_csv(lmo_root, tmp_path):

@@ -17,6 +17,7 @@ bake_resolution        512          1024
 renders (N')           1000         2000 (the official code: 1869 novel views)
 render_size            128          256
 render_samples         8            32 with ``render_denoise: oidn``
+render_occluders       [0, 2]       [0, 2] primitives in front of the object per render
 finetune_minutes       10           30-60
 finetune_synth_crops   = synth_crops  (the pretraining crops are reused; 0: renders only)
 =====================  ==========  ===================================================
@@ -107,6 +108,7 @@ class SelfSupConfig:
     render_rot_deg: float = 10.0         # perturbation of the matched predicted poses
     render_lateral_mm: float = 10.0
     render_depth_frac: float = 0.05
+    render_occluders: tuple[int, int] = (0, 2)  # random primitives in front of the object per frame (LM-O occlusion)
     # (5) fine-tuning
     finetune_minutes: float | None = 10.0
     finetune_iterations: int = 3000      # used when finetune_minutes is null
@@ -152,6 +154,9 @@ class SelfSupConfig:
             errs.append("synth_crops: must be >= 1 to pretrain (or give pose_model)")
         if self.pretrain_renders < 0:
             errs.append(f"pretrain_renders: must be >= 0, got {self.pretrain_renders}")
+        lo, hi = self.render_occluders
+        if not 0 <= lo <= hi <= 8:
+            errs.append(f"render_occluders: need 0 <= lo <= hi <= 8, got {list(self.render_occluders)}")
         if self.renders < 1 and self.scheme != "pseudo":
             errs.append(f"renders: must be >= 1, got {self.renders}")
         if errs:
@@ -192,6 +197,10 @@ def _coerce(name: str, v: Any, base: Path, where: str) -> Any:
         if origin is tuple:
             if not isinstance(v, (list, tuple)) or len(v) != 2:
                 raise TypeError("expected a [lo, hi] pair")
+            if typing.get_args(t)[0] is int:
+                if any(isinstance(x, bool) or not isinstance(x, int) for x in v):
+                    raise TypeError("expected a [lo, hi] pair of integers")
+                return (int(v[0]), int(v[1]))
             return (float(v[0]), float(v[1]))
         if t is bool:
             if not isinstance(v, bool):

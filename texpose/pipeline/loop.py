@@ -236,7 +236,7 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
         camera=CameraSpec(cam_K=K, width=cam.width, height=cam.height),
         crop=CropSpec(enabled=True, size=cfg.render_size, pad_scale=cfg.render_pad, scale_jitter=0.1,
                       shift_jitter=0.05),
-        recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds),
+        recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds, params={"occluders": list(cfg.render_occluders)}),
         render=RenderSettings(samples=cfg.render_samples, denoise=cfg.render_denoise, device=cfg.render_device,
                               threads=cfg.threads or 0, coords=False))
 
@@ -447,7 +447,8 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
         cad_renders, h_cr = {}, []
         if cfg.pretrain_renders > 0:
             cr_key = {k: getattr(cfg, k) for k in ("pretrain_renders", "render_size", "render_pad", "render_samples",
-                                                   "render_denoise", "recipe", "backgrounds", "views", "depth_mm")}
+                                                   "render_denoise", "recipe", "backgrounds", "render_occluders",
+                                                   "views", "depth_mm")}
             for oid in cfg.obj_ids:
                 cad_renders[oid], h = run(f"cad_render/obj_{oid:06d}", {**base, "obj": oid, **cr_key},
                                           lambda d, oid=oid: stage_render(cfg, cad_render_job(cfg, ds, oid, d)))
@@ -485,7 +486,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                                                     "bake_resolution")}
             ren_key = {k: getattr(cfg, k) for k in ("renders", "render_size", "render_pad", "render_samples",
                                                     "render_denoise", "recipe", "backgrounds", "render_rot_deg",
-                                                    "render_lateral_mm", "render_depth_frac")}
+                                                    "render_lateral_mm", "render_depth_frac", "render_occluders")}
             rec["texture"] = {}
             for oid in cfg.obj_ids:
                 lo = lab["per_object"][str(oid)]

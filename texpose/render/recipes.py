@@ -21,6 +21,8 @@ from .spec import JobError, JobSpec
 #: the recipes folder of the repository (data, not code)
 SCENES_DIR = Path(__file__).resolve().parents[2] / "blender_scenes"
 BUILTIN = ("black", "plain", "hdri", "images", "room")
+#: distractors + occluders one frame may hold (the Blender scene's pool of primitives)
+MAX_PRIMITIVES = 16
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
@@ -61,6 +63,9 @@ def load_recipe(name: str, overrides: dict | None = None) -> dict[str, Any]:
         if unknown:
             raise JobError(f"recipe {name}: unknown parameter(s) {unknown}; known: {sorted(out)}")
         out.update(overrides)
+    n_prim = int(out.get("distractors", (0, 0))[1]) + int(out.get("occluders", (0, 0))[1])
+    if n_prim > MAX_PRIMITIVES:
+        raise JobError(f"recipe {name}: up to {n_prim} distractors + occluders per frame; at most {MAX_PRIMITIVES}")
     return out
 
 
@@ -158,6 +163,29 @@ def list_images(folder: Path, exts=IMAGE_EXTS) -> list[Path]:
     return files
 
 
+def _occluders(rng, params: dict, ctx: RecipeContext, spheres: list[tuple[np.ndarray, float]]) -> list[dict]:
+    """Primitives between the camera and the first target, offset sideways so that they cover part
+    of it (LM-O-like occlusion); none that would intersect ``spheres`` (which grows) or the camera."""
+    out = []
+    c0, r0 = ctx.targets[0]
+    view = c0 - ctx.cam_pos
+    depth = float(np.linalg.norm(view))
+    axis = view / depth
+    s1v, _ = _basis(axis)
+    s2v = np.cross(axis, s1v)
+    for _ in range(_n(rng, params["occluders"])):
+        size = _u(rng, params["occluder_size_mm"])
+        f = _u(rng, params["occluder_depth_frac"])
+        ang = rng.uniform(0, 2 * np.pi)
+        lateral = _u(rng, params["occluder_offset_frac"]) * r0 * f
+        pos = ctx.cam_pos + f * view + lateral * (np.cos(ang) * s1v + np.sin(ang) * s2v)
+        if any(np.linalg.norm(pos - c) <= r + size * 0.87 for c, r in spheres) or f * depth < size:
+            continue
+        spheres.append((pos, size * 0.87))
+        out.append(_primitive(rng, params["shapes"], pos, size, occluder=True))
+    return out
+
+
 def sample_scene(params: dict, job: JobSpec, ctx: RecipeContext, rng: np.random.Generator,
                  hdris: list[Path], images: list[Path] | None) -> dict:
     """The recipe part of a frame plan: ``{"background", "world", "lights", "room",
@@ -195,6 +223,9 @@ def sample_scene(params: dict, job: JobSpec, ctx: RecipeContext, rng: np.random.
         scene.update(_room(params, ctx, rng, hdris, images))
     else:  # pragma: no cover - load_recipe guards this
         raise JobError(f"recipe kind {kind!r} not implemented")
+    # the room places its own (among its distractors); skipped at 0 so old plans keep their draws
+    if kind != "room" and int(params.get("occluders", (0, 0))[1]) > 0:
+        scene["distractors"] += _occluders(rng, params, ctx, list(ctx.targets))
     return scene
 
 
@@ -257,22 +288,7 @@ def _room(params: dict, ctx: RecipeContext, rng, hdris, images) -> dict:
             continue
         spheres.append((pos, size * 0.87))
         distractors.append(_primitive(rng, params["shapes"], pos, size, occluder=False))
-    # occluders between the camera and the target, offset sideways so they cover part of it
-    view = c0 - ctx.cam_pos
-    depth = float(np.linalg.norm(view))
-    axis = view / depth
-    s1v, _ = _basis(axis)
-    s2v = np.cross(axis, s1v)
-    for _ in range(_n(rng, params["occluders"])):
-        size = _u(rng, params["occluder_size_mm"])
-        f = _u(rng, params["occluder_depth_frac"])
-        ang = rng.uniform(0, 2 * np.pi)
-        lateral = _u(rng, params["occluder_offset_frac"]) * r0 * f
-        pos = ctx.cam_pos + f * view + lateral * (np.cos(ang) * s1v + np.sin(ang) * s2v)
-        if any(np.linalg.norm(pos - c) <= r + size * 0.87 for c, r in spheres) or f * depth < size:
-            continue
-        spheres.append((pos, size * 0.87))
-        distractors.append(_primitive(rng, params["shapes"], pos, size, occluder=True))
+    distractors += _occluders(rng, params, ctx, spheres)
     world = {"kind": "hdri", "path": _pick_hdri(rng, hdris), "strength": _u(rng, params["hdri_strength"]),
              "rotation_deg": float(rng.uniform(0, 360))} if hdris else {"kind": "uniform", "strength": 0.2}
     lights = []

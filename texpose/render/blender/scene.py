@@ -26,11 +26,12 @@ from ...geometry.conventions import T_CV2GL, blender_camera_from_K, invert_T
 from ...geometry.mesh import Mesh
 from ..labels import RenderPasses, srgb_to_linear
 from ..plan import FramePlan
+from ..recipes import MAX_PRIMITIVES
 from ..spec import JobSpec
 
 MM = 1e-3
 MAX_LIGHTS = 6
-MAX_DISTRACTORS = 16
+
 ROOM_PLANES = ("floor", "ceiling", "wall_n", "wall_s", "wall_e", "wall_w")
 
 
@@ -176,7 +177,7 @@ class BlenderScene:
         sc.collection.objects.link(self.sun)
         self.sun.hide_render = True
         self.planes = {n: self._make_plane(n) for n in ROOM_PLANES} if self._needs_room() else {}
-        self.distractors = self._make_distractors() if self._needs_room() else []
+        self.distractors: list = []  # made on the first frame that has distractors or occluders
         self._images: dict[str, bpy.types.Image] = {}
 
     # -------------------------------------------------------------- building
@@ -291,7 +292,7 @@ class BlenderScene:
             V, F, N = _primitive(shape)
             me = mesh_from_arrays(f"prim_{shape}", V, F, N)
             me.materials.append(bpy.data.materials.new(f"prim_{shape}_slot"))
-        for k in range(MAX_DISTRACTORS):
+        for k in range(MAX_PRIMITIVES):
             ob = bpy.data.objects.new(f"distractor{k}", bpy.data.meshes["prim_cube"])
             self.sc.collection.objects.link(ob)
             mat = bpy.data.materials.new(f"dmat{k}")
@@ -409,6 +410,8 @@ class BlenderScene:
             self._plane_material(n, p["material"])
         # distractors / occluders
         ds = scene.get("distractors", [])
+        if ds and not self.distractors:
+            self.distractors = self._make_distractors()
         for k, (ob, mat) in enumerate(self.distractors):
             _prop(ob, "hide_render", k >= len(ds))
             if k >= len(ds):
