@@ -7,7 +7,8 @@ For each object, the images of ../shared/data/lmo scene 2 that show it (visib_fr
 are split into two interleaved halves: even positions train (unlabelled), odd positions test.
 Per object the loop (`texpose.pipeline.run_selfsup`) runs as:
 
-  (a) synthetic-only: f_theta pretrained on ray-cast crops of the CAD model (eval/syn of (b));
+  (a) synthetic-only: f_theta pretrained on Blender renders and ray-cast crops of the CAD model
+      (eval/syn of (b));
   (b) TexPose: predict -> learn texture -> bake -> render N' views -> fine-tune;
   (c) GT-fed loop: the same with the GT poses and masks of the train images (upper bound);
   (d) pseudo-pose: render-and-compare refined predictions as labels of the real crops.

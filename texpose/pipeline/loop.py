@@ -340,6 +340,21 @@ def _gain(a: dict, b: dict) -> dict:
     return {m: (b[m] - a[m]) if (m in a and m in b) else None for m in METRICS}
 
 
+def _zoom_on(gts: list, casters: dict, K: np.ndarray, size: int = 256):
+    """Square crop (ZoomCrop) around the union of the GT objects' projected boxes, 2x padded;
+    the whole frame's centre square when there is none."""
+    from ..geometry.camera import ZoomCrop, crop_from_bbox
+    from ..pose.synth import projected_bbox
+
+    boxes = np.array([projected_bbox(casters[g.obj_id].mesh, g.T_m2c, K) for g in gts], float).reshape(-1, 4)
+    boxes = boxes[boxes[:, 2] > 0]
+    if not len(boxes):
+        return ZoomCrop(center=(K[0, 2], K[1, 2]), scale=2 * K[1, 2], out_size=size)
+    x0, y0 = boxes[:, :2].min(0)
+    x1, y1 = (boxes[:, :2] + boxes[:, 2:]).max(0)
+    return crop_from_bbox([x0, y0, x1 - x0, y1 - y0], size, pad_scale=2.0)
+
+
 def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra: dict, d: Path) -> dict:
     import cv2
 
@@ -381,19 +396,23 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     tiles = []
     for im in dict.fromkeys(pick):
         rgb, K = scene.rgb(im), scene.camera(im).cam_K
-        gt = [(casters[g.obj_id], g.T_m2c, GREEN) for g in scene.gt.get(im, []) if g.obj_id in casters]
-        row = []
+        gts = [g for g in scene.gt.get(im, []) if g.obj_id in casters]
+        zoom = _zoom_on(gts, casters, K)  # the objects are small in a 640x480 LM-O frame
+        row, crops = [], []
         for ests, col, label in ((before, RED, "synthetic-only"), (after, BLUE, f"{name} (loop {cfg.loops})")):
-            items = gt + [(casters[e.obj_id], e.T_m2c, col) for e in ests if e.im_id == im and e.obj_id in casters]
+            items = [(casters[g.obj_id], g.T_m2c, GREEN) for g in gts] + \
+                [(casters[e.obj_id], e.T_m2c, col) for e in ests if e.im_id == im and e.obj_id in casters]
             img = pose_overlay(rgb, K, items)
             cv2.putText(img, f"im {im}: {label}; GT green", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, col, 2,
                         cv2.LINE_AA)
             row.append(img)
+            z = pose_overlay(zoom.warp(rgb), zoom.K(K), items)
+            cv2.putText(z, f"im {im}: {label}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1, cv2.LINE_AA)
+            crops.append(z)
         write_image(d / "overlays" / f"{im:06d}.png", np.concatenate(row, 1))
-        tiles += row
+        tiles += crops
     if tiles:
-        small = [cv2.resize(t, (t.shape[1] // 2, t.shape[0] // 2), interpolation=cv2.INTER_AREA) for t in tiles]
-        write_image(d / "overlays" / "grid_before_after.png", tile(small, cols=2))
+        write_image(d / "overlays" / "grid_before_after.png", tile(tiles, cols=2))
     # the top-level outputs
     for f in ("metrics.json", "results_syn.csv", "results_selfsup.csv", "recall_add_s.png"):
         if (d / f).is_file():
