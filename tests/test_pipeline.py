@@ -236,6 +236,15 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys):
     cfg.overlay_frames = 1
     s = run_selfsup(cfg)
     assert s["ran"] == ["report"]
+    # mixing the pretraining CAD renders into fine-tuning re-runs it on both sets of chunks
+    cfg.finetune_cad_renders = True
+    s = run_selfsup(cfg)
+    assert s["ran"] == ["loop1/finetune", "eval/selfsup", "report"]
+    linked = sorted((out / "loop1" / "finetune" / "data" / "train_pbr").iterdir())
+    assert [p.resolve() for p in linked] == [(out / "loop1" / "render" / "obj_000009" / "bop" / "train_pbr" /
+                                              "000000").resolve(),
+                                             (out / "cad_render" / "obj_000009" / "bop" / "train_pbr" /
+                                              "000000").resolve()]
 
 
 @pytest.mark.slow

@@ -114,6 +114,7 @@ class SelfSupConfig:
     finetune_iterations: int = 3000      # used when finetune_minutes is null
     finetune_crops_per_instance: int = 2
     finetune_synth_crops: int | None = None  # ray-cast CAD crops per object mixed in; None: synth_crops (reused), 0: none
+    finetune_cad_renders: bool = False   # texpose, gt: also mix in the pretraining Blender renders of the CAD model
     # pseudo scheme: render-and-compare refinement of the predicted poses
     pseudo_evals: int = 150              # silhouette renders per instance
     pseudo_scale: float = 0.5            # image scale of the silhouette comparison

@@ -81,7 +81,7 @@ def stage_pretrain(cfg: SelfSupConfig, ds: BopDataset, renders: dict[int, dict],
     from ..pose.run import train_pose
 
     tc = _pose_train_config(cfg, cfg.pretrain_minutes, cfg.pretrain_iterations, cfg.synth_crops)
-    data, scenes = _render_dataset(renders, d / "data") if renders else (None, None)
+    data, scenes = _render_dataset(_chunks(renders), d / "data") if renders else (None, None)
     ck = train_pose(tc, ds.root, d, _synth(cfg, ds), data, "train_pbr", scenes, cfg.finetune_crops_per_instance,
                     resume=True, progress=cfg.progress)
     return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
@@ -277,21 +277,22 @@ def _finetune(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path, trai
     return {"checkpoint": str(ck)}
 
 
-def _render_dataset(renders: dict[int, dict], data: Path) -> tuple[Path, list[int]]:
-    """A BOP dataset root whose train_pbr scenes link every rendered chunk of every object,
-    and the ids of those scenes."""
-    k = 0
-    for oid in sorted(renders):
-        for c in renders[oid]["chunks"]:
-            _link(Path(c), data / "train_pbr" / f"{k:06d}")
-            k += 1
-    return data, list(range(k))
+def _chunks(*renders: dict[int, dict]) -> list[str]:
+    """The rendered chunks (BOP scene folders) of render-stage results {obj_id: result}."""
+    return [c for r in renders for oid in sorted(r) for c in r[oid]["chunks"]]
 
 
-def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, renders: dict[int, dict],
+def _render_dataset(chunks: list[str], data: Path) -> tuple[Path, list[int]]:
+    """A BOP dataset root whose train_pbr scenes link the given rendered chunks, and their ids."""
+    for k, c in enumerate(chunks):
+        _link(Path(c), data / "train_pbr" / f"{k:06d}")
+    return data, list(range(len(chunks)))
+
+
+def stage_finetune_renders(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, chunks: list[str],
                            pretrain: dict, d: Path) -> dict:
-    """Fine-tune on the Blender renders of every object (one BOP scene per rendered chunk)."""
-    data, scenes = _render_dataset(renders, d / "data")
+    """Fine-tune on Blender renders (one BOP scene per rendered chunk)."""
+    data, scenes = _render_dataset(chunks, d / "data")
     return _finetune(cfg, ds, checkpoint, d, data, "train_pbr", scenes, pretrain)
 
 
@@ -459,11 +460,11 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
         return runner.run(name, key, wrapped), key_hash(key)
 
     # (1)
+    cad_renders, h_cr = {}, []
     if cfg.pose_model:
         k1 = {**base, "pose_model": str(Path(cfg.pose_model).resolve()), "sha": file_hash(cfg.pose_model)}
         pre, h_pre = run("pretrain", k1, lambda d: stage_given_model(cfg, d))
     else:
-        cad_renders, h_cr = {}, []
         if cfg.pretrain_renders > 0:
             cr_key = {k: getattr(cfg, k) for k in ("pretrain_renders", "render_size", "render_pad", "render_samples",
                                                    "render_denoise", "recipe", "backgrounds", "render_occluders",
@@ -482,6 +483,8 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
               "iterations": None if cfg.finetune_minutes is not None else cfg.finetune_iterations,
               "crops_per_instance": cfg.finetune_crops_per_instance, "synth_crops": cfg.finetune_synth,
               "batch_size": cfg.batch_size, "views": cfg.views, "depth_mm": cfg.depth_mm}
+    if cfg.finetune_cad_renders:  # only when on: runs without it keep their cached fine-tuning
+        ft_key["cad_renders"] = h_cr
     loops = []
     for L in range(1, cfg.loops + 1):
         p = f"loop{L}"
@@ -518,8 +521,9 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                                    cfg, render_job(cfg, ds, oid, tx["model"], lo["poses"], L, d)))
                 renders[oid] = rn
                 h_r.append(h_rn)
+            chunks = _chunks(renders, cad_renders if cfg.finetune_cad_renders else {})
             ft, h_ft = run(f"{p}/finetune", {**base, "init": h_ck, "renders": h_r, **ft_key},
-                           lambda d, ck=ck, renders=renders: stage_finetune_renders(cfg, ds, ck, renders, pre, d))
+                           lambda d, ck=ck, chunks=chunks: stage_finetune_renders(cfg, ds, ck, chunks, pre, d))
         ck, h_ck = ft["checkpoint"], h_ft
         loops.append(rec)
     # (6)
