@@ -31,7 +31,6 @@ from ..spec import JobSpec
 
 MM = 1e-3
 MAX_LIGHTS = 6
-
 ROOM_PLANES = ("floor", "ceiling", "wall_n", "wall_s", "wall_e", "wall_w")
 
 
