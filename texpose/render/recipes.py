@@ -23,6 +23,9 @@ SCENES_DIR = Path(__file__).resolve().parents[2] / "blender_scenes"
 BUILTIN = ("black", "plain", "hdri", "images", "room")
 #: distractors + occluders one frame may hold (the Blender scene's pool of primitives)
 MAX_PRIMITIVES = 16
+#: occluder parameters every recipe has unless its JSON sets them (the room's own are in room.json)
+OCCLUDER_DEFAULTS = {"occluders": [0, 0], "occluder_size_mm": [15.0, 50.0], "occluder_depth_frac": [0.55, 0.85],
+                     "occluder_offset_frac": [0.6, 1.4], "shapes": ["cube", "sphere", "cylinder", "cone", "torus"]}
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
@@ -56,14 +59,14 @@ def load_recipe(name: str, overrides: dict | None = None) -> dict[str, Any]:
         path = SCENES_DIR / f"{name}.json"
         if not path.is_file():
             raise JobError(f"{path}: recipe data not found (is blender_scenes/ next to texpose/?)")
-        out = json.loads(path.read_text())
+        out = {**OCCLUDER_DEFAULTS, **json.loads(path.read_text())}
         out["name"] = name
     if overrides:
         unknown = sorted(set(overrides) - set(out))
         if unknown:
             raise JobError(f"recipe {name}: unknown parameter(s) {unknown}; known: {sorted(out)}")
         out.update(overrides)
-    n_prim = int(out.get("distractors", (0, 0))[1]) + int(out.get("occluders", (0, 0))[1])
+    n_prim = int(out.get("distractors", (0, 0))[1]) + int(out["occluders"][1])
     if n_prim > MAX_PRIMITIVES:
         raise JobError(f"recipe {name}: up to {n_prim} distractors + occluders per frame; at most {MAX_PRIMITIVES}")
     return out
@@ -224,7 +227,7 @@ def sample_scene(params: dict, job: JobSpec, ctx: RecipeContext, rng: np.random.
     else:  # pragma: no cover - load_recipe guards this
         raise JobError(f"recipe kind {kind!r} not implemented")
     # the room places its own (among its distractors); skipped at 0 so old plans keep their draws
-    if kind != "room" and int(params.get("occluders", (0, 0))[1]) > 0:
+    if kind != "room" and int(params["occluders"][1]) > 0:
         scene["distractors"] += _occluders(rng, params, ctx, list(ctx.targets))
     return scene
 
