@@ -52,6 +52,7 @@ def test_config_types_defaults_and_id_files(tmp_path):
     ({"depth_mm": [1, 2, 3]}, r"depth_mm: expected a \[lo, hi\] pair"),
     ({"render_occluders": [0.5, 2]}, r"render_occluders: expected a \[lo, hi\] pair of integers"),
     ({"render_occluders": [3, 1]}, r"render_occluders: need 0 <= lo <= hi <= 8"),
+    ({"render_emission": [0.5, 1.5]}, r"render_emission: need 0 <= lo <= hi <= 1"),
 ])
 def test_config_errors_name_the_file_and_key(tmp_path, patch, msg):
     p = tmp_path / "bad.json"
@@ -162,8 +163,25 @@ def test_pretraining_render_job_shows_the_cad_model_at_random_views(tmp_path):
     assert job.pose.random.elevation_deg[0] == -10.0
     assert job.crop.enabled and job.crop.size == cfg.render_size and job.recipe.name == cfg.recipe
     assert job.recipe.params == {"occluders": [0, 2]}  # LM-O-like occlusion, as the loop's own renders
+    assert obj.material.emission == (0.0, 0.0)  # CAD colours are albedos: lit only
     # the loop's defaults: the Patch-PnP head and the hybrid pose
     assert cfg.pose_mode == "hybrid" and cfg.patch_pnp
+
+
+def test_textured_render_job_shows_the_baked_texture_partly_unlit(tmp_path):
+    """Stage (4)'s job: the baked model's texture holds the real shading, so part of it is shown
+    as radiance (``render_emission``); poses matched to the labels."""
+    from texpose.data.bop import BopDataset
+    from texpose.pipeline.loop import render_job
+
+    sc = Path(LMO) / "test" / "000002"
+    cfg = config_from_dict(_base(tmp_path, render_emission=[0.7, 0.9]))
+    job = render_job(cfg, BopDataset(LMO), 9, str(Path(LMO) / "models" / "obj_000009.ply"), None, 1,
+                     tmp_path / "r")
+    obj = job.objects[0]
+    assert obj.material.kind == "texture" and obj.material.emission == (0.7, 0.9)
+    assert job.pose.kind == "match" and Path(job.pose.scene_camera) == sc / "scene_camera.json"
+    assert config_from_dict(_base(tmp_path)).render_emission == (0.5, 1.0)
 
 
 # ---------------------------------------------------------------- end to end (real loop, tiny sizes)

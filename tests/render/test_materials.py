@@ -64,3 +64,28 @@ def test_uv_texture_orientation(tmp_path):
     # the card spans x 16..63, y 12..47: green on top, red bottom-left, blue bottom-right
     assert (rgb[13:19, 20:60].argmax(-1) == 1).all()
     assert (rgb[25:46, 18:37].argmax(-1) == 0).all() and (rgb[25:46, 43:62].argmax(-1) == 2).all()
+
+
+def test_unlit_share_shows_the_texture_under_any_light(tmp_path):
+    """emission 1: the surface shows its texture as radiance, whatever the light (a dim HDRI
+    here would leave a lit albedo at a fraction of its value)."""
+    obj = _textured_card(tmp_path)
+    R = np.diag([1.0, -1.0, -1.0])
+    K = [120.0, 0, 39.5, 0, 120.0, 29.5, 0, 0, 1]
+    (tmp_path / "scene_gt.json").write_text(json.dumps(
+        {"0": [{"cam_R_m2c": R.reshape(-1).tolist(), "cam_t_m2c": [0.0, 0.0, 200.0], "obj_id": 1}]}))
+    (tmp_path / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": K, "depth_scale": 1.0}}))
+    job = job_from_dict({"objects": [{"path": str(obj), "obj_id": 1,
+                                      "material": {"kind": "texture", "emission": [1.0, 1.0]}}],
+                         "out_dir": str(tmp_path / "out"), "camera": {"width": 80, "height": 60},
+                         "pose": {"kind": "list", "scene_gt": str(tmp_path / "scene_gt.json"),
+                                  "scene_camera": str(tmp_path / "scene_camera.json")},
+                         "recipe": {"name": "hdri", "params": {"strength": [0.2, 0.2]}},
+                         "render": {"samples": 4, "threads": 1}})
+    out = run_job(job.validate(), progress=False)
+    chunk = out / "test" / "000000" if (out / "test").is_dir() else out / "train_pbr" / "000000"
+    rgb = read_rgb(chunk / "rgb" / "000000.png").astype(float)
+    # inside the colour regions, away from their borders (the texture is linearly filtered)
+    assert np.abs(rgb[13:17, 20:60] - (20, 220, 20)).max() <= 6
+    assert np.abs(rgb[26:45, 19:36] - (220, 20, 20)).max() <= 6
+    assert np.abs(rgb[26:45, 44:61] - (20, 20, 220)).max() <= 6

@@ -84,6 +84,23 @@ def test_planner_random_views_and_crop(gen_mesh_path):
     assert np.array_equal(p1.T_m2c(0), p2.T_m2c(0)) and np.array_equal(p1.cam_K, p2.cam_K)
 
 
+def test_material_emission_share(gen_mesh_path):
+    """The unlit share is a [lo, hi] range in [0, 1], drawn per frame (after the pose) only
+    when used, so that jobs without it plan as before."""
+    base = {"path": str(gen_mesh_path), "obj_id": 100}
+    with pytest.raises(JobError, match=r"objects\[0\]\.material\.emission"):
+        job_from_dict({"objects": [{**base, "material": {"emission": [0.5, 1.5]}}], "out_dir": "o"}).validate()
+    plain = job_from_dict({"objects": [base], "out_dir": "o", "num_frames": 8})
+    lit = job_from_dict({"objects": [{**base, "material": {"emission": [0.4, 0.9]}}], "out_dir": "o",
+                         "num_frames": 8})
+    assert lit.objects[0].material.emission == (0.4, 0.9)
+    e = [Planner(lit).frame(f).instances[0].emission for f in range(8)]
+    assert all(0.4 <= x <= 0.9 for x in e) and len(set(e)) == 8
+    p0, p1 = Planner(plain).frame(5), Planner(lit).frame(5)
+    assert p0.instances[0].emission == 0.0
+    assert np.array_equal(p0.T_m2c(0), p1.T_m2c(0))
+
+
 def test_planner_full_frame_stays_in_view(gen_mesh_path):
     job = job_from_dict({"objects": [{"path": str(gen_mesh_path), "obj_id": 100}], "out_dir": "o",
                          "num_frames": 20, "camera": {"width": 160, "height": 120,

@@ -18,6 +18,7 @@ renders (N')           1000         2000 (the official code: 1869 novel views)
 render_size            128          256
 render_samples         8            32 with ``render_denoise: oidn``
 render_occluders       [0, 2]       [0, 2] primitives in front of the object per render
+render_emission        [0.5, 1.0]   share of the baked texture shown as unlit radiance, per render
 finetune_minutes       10           30-60
 finetune_synth_crops   = synth_crops  (the pretraining crops are reused; 0: renders only)
 =====================  ==========  ===================================================
@@ -109,6 +110,7 @@ class SelfSupConfig:
     render_lateral_mm: float = 10.0
     render_depth_frac: float = 0.05
     render_occluders: tuple[int, int] = (0, 2)  # random primitives in front of the object per frame (LM-O occlusion)
+    render_emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (it holds real shading)
     # (5) fine-tuning
     finetune_minutes: float | None = 10.0
     finetune_iterations: int = 3000      # used when finetune_minutes is null
@@ -158,6 +160,9 @@ class SelfSupConfig:
         lo, hi = self.render_occluders
         if not 0 <= lo <= hi <= 8:
             errs.append(f"render_occluders: need 0 <= lo <= hi <= 8, got {list(self.render_occluders)}")
+        lo, hi = self.render_emission
+        if not 0.0 <= lo <= hi <= 1.0:
+            errs.append(f"render_emission: need 0 <= lo <= hi <= 1, got {list(self.render_emission)}")
         if self.renders < 1 and self.scheme != "pseudo":
             errs.append(f"renders: must be >= 1, got {self.renders}")
         if errs:

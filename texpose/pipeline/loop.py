@@ -227,7 +227,8 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
         raise DataError(f"{ds.root / 'camera.json'}: needed for the render resolution")
     K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
     return JobSpec(
-        objects=[ObjectSpec(path=model, obj_id=oid, material=MaterialSpec(kind="texture"))],
+        objects=[ObjectSpec(path=model, obj_id=oid,
+                            material=MaterialSpec(kind="texture", emission=tuple(cfg.render_emission)))],
         out_dir=str(d / "bop"), num_frames=cfg.renders, seed=cfg.seed + 1000 * loop + oid, shards=1, workers=1,
         split="train_pbr",
         pose=PoseSource(kind="match", scene_gt=poses_csv, scene_camera=str(scene.path / "scene_camera.json"),
@@ -508,7 +509,8 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                                                     "bake_resolution")}
             ren_key = {k: getattr(cfg, k) for k in ("renders", "render_size", "render_pad", "render_samples",
                                                     "render_denoise", "recipe", "backgrounds", "render_rot_deg",
-                                                    "render_lateral_mm", "render_depth_frac", "render_occluders")}
+                                                    "render_lateral_mm", "render_depth_frac", "render_occluders",
+                                                    "render_emission")}
             rec["texture"] = {}
             for oid in cfg.obj_ids:
                 lo = lab["per_object"][str(oid)]

@@ -37,6 +37,7 @@ class InstancePlan:
     specular: float = 0.5
     base_color: list[float] | None = None
     value_scale: float = 1.0
+    emission: float = 0.0
 
 
 @dataclass
@@ -291,6 +292,8 @@ class Planner:
             inst.base_color = [float(x) for x in rng.uniform(0.02, 0.98, 3)]
         if m.value_jitter > 0:
             inst.value_scale = float(np.exp(rng.uniform(-m.value_jitter, m.value_jitter)))
+        if m.emission[1] > 0:  # drawn only when used: plans without it keep their random numbers
+            inst.emission = float(rng.uniform(*m.emission))
 
     def _crop(self, rng, K, T_w2c, insts):
         cs = self.job.crop

@@ -40,7 +40,10 @@ class MaterialSpec:
     colours, else grey), ``vertex`` (vertex colours, required), ``texture`` (UV
     texture, required), ``pbr`` (random base colour, roughness, metallic per frame).
     roughness / metallic: ranges sampled per frame (all kinds); hue/value jitter
-    applies to mesh colours (0 = exact CAD colours).
+    applies to mesh colours (0 = exact CAD colours). emission: range of the share of
+    the surface that shows its colour as radiance, unlit (sampled per frame): a texture
+    learned from photos already holds the real shading, and relighting it as an albedo
+    darkens it (the bundled HDRIs light a diffuse surface at 0.2-1x).
     """
 
     kind: str = "mesh"
@@ -48,6 +51,7 @@ class MaterialSpec:
     metallic: tuple[float, float] = (0.0, 0.0)
     specular: tuple[float, float] = (0.5, 0.5)
     value_jitter: float = 0.0
+    emission: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -232,7 +236,7 @@ class JobSpec:
         for i, o in enumerate(self.objects):
             if o.material.kind not in MATERIALS:
                 err.add(f"objects[{i}].material.kind: {o.material.kind!r} not in {MATERIALS}")
-            for name in ("roughness", "metallic", "specular"):
+            for name in ("roughness", "metallic", "specular", "emission"):
                 lo, hi = getattr(o.material, name)
                 if not 0.0 <= lo <= hi <= 1.0:
                     err.add(f"objects[{i}].material.{name}: need 0 <= lo <= hi <= 1, got {(lo, hi)}")
@@ -350,8 +354,8 @@ def _from_dict(cls, d: Any, where: str):
         raise JobError(f"{where}: {e}") from None
 
 
-_TUPLE_FIELDS = {"roughness", "metallic", "specular", "distance_mm", "elevation_deg", "azimuth_deg",
-                 "inplane_deg", "fx_range"}
+_TUPLE_FIELDS = {"roughness", "metallic", "specular", "emission", "distance_mm", "elevation_deg",
+                 "azimuth_deg", "inplane_deg", "fx_range"}
 _NESTED = {(JobSpec, "objects"): ObjectSpec, (ObjectSpec, "material"): MaterialSpec,
            (JobSpec, "pose"): PoseSource, (PoseSource, "random"): RandomViews,
            (JobSpec, "camera"): CameraSpec, (JobSpec, "crop"): CropSpec,

@@ -233,6 +233,13 @@ class BlenderScene:
             rgb.outputs[0].default_value = (0.45, 0.45, 0.45, 1.0)
         nt.links.new((src or rgb.outputs[0]), hsv.inputs["Color"])
         nt.links.new(hsv.outputs["Color"], bsdf.inputs["Base Color"])
+        # surface = mix(lit BSDF, the colour as unlit radiance) by the frame's emission share
+        emis, mix = nt.nodes.new("ShaderNodeEmission"), nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(hsv.outputs["Color"], emis.inputs["Color"])
+        nt.links.new(bsdf.outputs["BSDF"], mix.inputs[1])
+        nt.links.new(emis.outputs["Emission"], mix.inputs[2])
+        nt.links.new(mix.outputs["Shader"], nt.nodes["Material Output"].inputs["Surface"])
+        mix.inputs["Fac"].default_value = 0.0
         me_mats = ob.data.materials
         if len(me_mats) == 0:
             me_mats.append(mat)
@@ -240,7 +247,7 @@ class BlenderScene:
         ob.material_slots[0].link = "OBJECT"
         ob.material_slots[0].material = mat
         ob.hide_render = True
-        return ob, {"bsdf": bsdf, "hsv": hsv, "rgb": rgb, "src": src, "nt": nt}
+        return ob, {"bsdf": bsdf, "hsv": hsv, "rgb": rgb, "src": src, "nt": nt, "mix": mix}
 
     def _make_world(self) -> None:
         w = bpy.data.worlds.new("world")
@@ -353,6 +360,7 @@ class BlenderScene:
             _set(n["bsdf"].inputs["Metallic"], ip.metallic)
             _set(n["bsdf"].inputs["Specular IOR Level"], ip.specular)
             _set(n["hsv"].inputs["Value"], ip.value_scale)
+            _set(n["mix"].inputs["Fac"], ip.emission)
             if ip.base_color is not None:
                 _set(n["rgb"].outputs[0], (*srgb_to_linear(np.array(ip.base_color)).tolist(), 1.0))
                 if not n["hsv"].inputs["Color"].links or n["hsv"].inputs["Color"].links[0].from_node != n["rgb"]:
