@@ -110,7 +110,7 @@ class SelfSupConfig:
     render_lateral_mm: float = 10.0
     render_depth_frac: float = 0.05
     render_occluders: tuple[int, int] = (0, 2)  # random primitives in front of the object per frame (LM-O occlusion)
-    render_emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (it holds real shading)
+    render_emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (holds real shading)
     # (5) fine-tuning
     finetune_minutes: float | None = 10.0
     finetune_iterations: int = 3000      # used when finetune_minutes is null
