@@ -34,29 +34,37 @@ def _textured_card(folder) -> "Path":
     return p
 
 
+# camera looking at the card from the front: model +y is image up (-v), model +x image right
+CARD_R = np.diag([1.0, -1.0, -1.0])
+CARD_K = [120.0, 0, 39.5, 0, 120.0, 29.5, 0, 0, 1]
+
+
+def _render_card(folder, obj, material: dict, recipe: dict) -> tuple[np.ndarray, np.ndarray]:
+    """One 80x60 Blender render of the card 200 mm in front of the camera: rgb (60, 80, 3)
+    float and the visible mask (60, 80) bool."""
+    (folder / "scene_gt.json").write_text(json.dumps(
+        {"0": [{"cam_R_m2c": CARD_R.reshape(-1).tolist(), "cam_t_m2c": [0.0, 0.0, 200.0], "obj_id": 1}]}))
+    (folder / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": CARD_K, "depth_scale": 1.0}}))
+    job = job_from_dict({"objects": [{"path": str(obj), "obj_id": 1, "material": material}],
+                         "out_dir": str(folder / "out"), "camera": {"width": 80, "height": 60},
+                         "pose": {"kind": "list", "scene_gt": str(folder / "scene_gt.json"),
+                                  "scene_camera": str(folder / "scene_camera.json")},
+                         "recipe": recipe, "render": {"samples": 4, "threads": 1}})
+    out = run_job(job.validate(), progress=False)
+    chunk = out / "test" / "000000" if (out / "test").is_dir() else out / "train_pbr" / "000000"
+    return (read_rgb(chunk / "rgb" / "000000.png").astype(float),
+            read_mask(chunk / "mask_visib" / "000000_000000.png"))
+
+
 def test_uv_texture_orientation(tmp_path):
     obj = _textured_card(tmp_path)
     mesh = load_mesh(obj)
     assert mesh.uv is not None and mesh.texture is not None
-    # camera looking at the card from the front: model +y is image up (-v), model +x image right
-    R = np.diag([1.0, -1.0, -1.0])
-    K = [120.0, 0, 39.5, 0, 120.0, 29.5, 0, 0, 1]
-    (tmp_path / "scene_gt.json").write_text(json.dumps(
-        {"0": [{"cam_R_m2c": R.reshape(-1).tolist(), "cam_t_m2c": [0.0, 0.0, 200.0], "obj_id": 1}]}))
-    (tmp_path / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": K, "depth_scale": 1.0}}))
-    job = job_from_dict({"objects": [{"path": str(obj), "obj_id": 1, "material": {"kind": "texture"}}],
-                         "out_dir": str(tmp_path / "out"), "camera": {"width": 80, "height": 60},
-                         "pose": {"kind": "list", "scene_gt": str(tmp_path / "scene_gt.json"),
-                                  "scene_camera": str(tmp_path / "scene_camera.json")},
-                         "recipe": {"name": "black", "params": {"sun_strength": [0.0, 0.0]}},
-                         "render": {"samples": 4, "threads": 1}})
-    out = run_job(job.validate(), progress=False)
-    chunk = out / "test" / "000000" if (out / "test").is_dir() else out / "train_pbr" / "000000"
-    rgb = read_rgb(chunk / "rgb" / "000000.png").astype(float)
-    m = read_mask(chunk / "mask_visib" / "000000_000000.png")
+    rgb, m = _render_card(tmp_path, obj, {"kind": "texture"},
+                          {"name": "black", "params": {"sun_strength": [0.0, 0.0]}})
     T = np.eye(4)
-    T[:3, :3], T[2, 3] = R, 200.0
-    gb = MeshRaycaster(mesh).render(T, np.array(K).reshape(3, 3), 60, 80)
+    T[:3, :3], T[2, 3] = CARD_R, 200.0
+    gb = MeshRaycaster(mesh).render(T, np.array(CARD_K).reshape(3, 3), 60, 80)
     assert m.sum() > 1500 and (m == gb.hit).all()
     want = gb.color.argmax(-1)[m]
     got = rgb.argmax(-1)[m]
@@ -69,22 +77,8 @@ def test_uv_texture_orientation(tmp_path):
 def test_unlit_share_shows_the_texture_under_any_light(tmp_path):
     """emission 1: the surface shows its texture as radiance, whatever the light (a dim HDRI
     here would leave a lit albedo at a fraction of its value)."""
-    obj = _textured_card(tmp_path)
-    R = np.diag([1.0, -1.0, -1.0])
-    K = [120.0, 0, 39.5, 0, 120.0, 29.5, 0, 0, 1]
-    (tmp_path / "scene_gt.json").write_text(json.dumps(
-        {"0": [{"cam_R_m2c": R.reshape(-1).tolist(), "cam_t_m2c": [0.0, 0.0, 200.0], "obj_id": 1}]}))
-    (tmp_path / "scene_camera.json").write_text(json.dumps({"0": {"cam_K": K, "depth_scale": 1.0}}))
-    job = job_from_dict({"objects": [{"path": str(obj), "obj_id": 1,
-                                      "material": {"kind": "texture", "emission": [1.0, 1.0]}}],
-                         "out_dir": str(tmp_path / "out"), "camera": {"width": 80, "height": 60},
-                         "pose": {"kind": "list", "scene_gt": str(tmp_path / "scene_gt.json"),
-                                  "scene_camera": str(tmp_path / "scene_camera.json")},
-                         "recipe": {"name": "hdri", "params": {"strength": [0.2, 0.2]}},
-                         "render": {"samples": 4, "threads": 1}})
-    out = run_job(job.validate(), progress=False)
-    chunk = out / "test" / "000000" if (out / "test").is_dir() else out / "train_pbr" / "000000"
-    rgb = read_rgb(chunk / "rgb" / "000000.png").astype(float)
+    rgb, _ = _render_card(tmp_path, _textured_card(tmp_path), {"kind": "texture", "emission": [1.0, 1.0]},
+                          {"name": "hdri", "params": {"strength": [0.2, 0.2]}})
     # inside the colour regions, away from their borders (the texture is linearly filtered)
     assert np.abs(rgb[13:17, 20:60] - (20, 220, 20)).max() <= 6
     assert np.abs(rgb[26:45, 19:36] - (220, 20, 20)).max() <= 6
