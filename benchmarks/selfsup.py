@@ -16,7 +16,8 @@ Per object the loop (`texpose.pipeline.run_selfsup`) runs as:
 (b), (c) and (d) share the pretrained model of (b) (``pose_model``), so every method starts from
 the same f_theta and sees the same jittered GT boxes. Every run is cached (a rerun skips what is
 done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) with the paper's
-LM-O numbers (FACTS.md), the gain of (b) over (a), and the wall time of each stage; writes
+LM-O numbers (FACTS.md), the gain of (b) over (a), the median rotation error and depth ratio
+z_pred / z_gt, and the wall time of each stage; writes
 OUT/summary.json and OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)).
 
 Presets: ``tiny`` (a smoke test: minutes per object), ``cpu`` (the config defaults: about an hour
@@ -170,6 +171,16 @@ def markdown(summary: dict, methods: list[str]) -> str:
         if paper:
             row += f" {PAPER_MEAN[0]:.1f} (8 obj) | {PAPER_MEAN[1]:.1f} | +{PAPER_MEAN[1] - PAPER_MEAN[0]:.1f} |"
         lines += [row, ""]
+    # where the errors are: rotation, and depth bias (z_pred / z_gt away from 1)
+    for metric, title, fmt in (("median_re_deg", "median rotation error, deg", "{:.1f}"),
+                               ("median_z_ratio", "median z_pred / z_gt", "{:.3f}")):
+        hdr = "| object | " + " | ".join(head[c] for c in cols) + " |"
+        lines += [f"**{title}**", "", hdr, "|" + "---|" * (len(cols) + 1)]
+        for oid, rec in summary["objects"].items():
+            vals = [rec["methods"].get(c, {}).get("metrics", {}).get(metric) for c in cols]
+            lines.append(f"| {oid} {NAMES.get(int(oid), '')} | "
+                         + " | ".join("-" if v is None else fmt.format(v) for v in vals) + " |")
+        lines.append("")
     # wall time per stage
     stages: list[str] = []
     for rec in summary["objects"].values():

@@ -2,8 +2,9 @@
 
 Per object: ADD(-S) recall at 0.1 d (ADD for non-symmetric objects, ADD-S for
 symmetric ones), proj-2D recall at 5 px, 5 cm 5 deg recall, AUC of the ADD(-S)
-recall curve up to 0.1 d, mean re / te. Symmetric objects measure re, te and
-proj-2D against the closest symmetry-equivalent GT pose. Every GT instance of
+recall curve up to 0.1 d, mean re / te, median re and median z_pred / z_gt.
+Symmetric objects measure re, te and proj-2D against the closest
+symmetry-equivalent GT pose. Every GT instance of
 an evaluated image counts; a missing estimate is a failure.
 """
 from __future__ import annotations
@@ -50,6 +51,7 @@ class InstanceResult:
     proj2d: float = np.inf
     re: float = np.inf
     te: float = np.inf
+    z_ratio: float = np.nan   # z_pred / z_gt: a depth bias shows as a median away from 1
 
 
 @dataclass
@@ -63,7 +65,8 @@ class EvalReport:
         return {"per_object": {str(k): v for k, v in self.per_object.items()}, "mean": self.mean}
 
     def table(self) -> str:
-        cols = ["n", "add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm"]
+        cols = ["n", "add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
+                "median_re_deg", "median_z_ratio"]
         lines = ["obj   " + " ".join(f"{c:>15}" for c in cols)]
         rows = [(f"{k:<6d}", v) for k, v in sorted(self.per_object.items())] + [("mean  ", self.mean)]
         for name, v in rows:
@@ -151,7 +154,8 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
                     per_gt[k] = InstanceResult(sid, im, oid, k, True,
                                                add=float(add_error(e.T_m2c, g.T_m2c, pts)[0]),
                                                adi=float(adi(e.T_m2c, g.T_m2c)[0]),
-                                               proj2d=float(p2d.min()), re=float(re[best]), te=float(te[best]))
+                                               proj2d=float(p2d.min()), re=float(re[best]), te=float(te[best]),
+                                               z_ratio=float(e.T_m2c[2, 3] / g.T_m2c[2, 3]))
                 for k, g in inst:
                     results.append(per_gt.get(k, InstanceResult(sid, im, oid, k, False)))
 
@@ -172,9 +176,12 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
             "auc_add_s": auc(err, th),
             "mean_re_deg": float(re[found].mean()) if found.any() else float("nan"),
             "mean_te_mm": float(te[found].mean()) if found.any() else float("nan"),
+            "median_re_deg": float(np.median(re[found])) if found.any() else float("nan"),
+            "median_z_ratio": float(np.median([r.z_ratio for r in rs if r.found])) if found.any() else float("nan"),
         }
         rep.curves[oid] = recall_curve(err / info.diameter, cfg.add_threshold)
-    keys = ["add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm"]
+    keys = ["add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
+            "median_re_deg", "median_z_ratio"]
     if rep.per_object:
         rep.mean = {k: float(np.nanmean([v[k] for v in rep.per_object.values()])) for k in keys}
         rep.mean["n"] = int(sum(v["n"] for v in rep.per_object.values()))
