@@ -139,6 +139,11 @@ def _pct(x):
     return f"{100 * x:.1f}" if x is not None else "-"
 
 
+def _metric(rec: dict, method: str, metric: str) -> float | None:
+    """One method's metric of one object's record, None where it was not run (or not measured)."""
+    return rec["methods"].get(method, {}).get("metrics", {}).get(metric)
+
+
 def markdown(summary: dict, methods: list[str]) -> str:
     cols = ["syn"] + methods
     head = {"syn": "(a) syn-only"} | {m: METHODS[m] for m in methods}
@@ -154,7 +159,7 @@ def markdown(summary: dict, methods: list[str]) -> str:
         means = {c: [] for c in cols}
         for oid, rec in summary["objects"].items():
             oid = int(oid)
-            vals = {c: rec["methods"].get(c, {}).get("metrics", {}).get(metric) for c in cols}
+            vals = {c: _metric(rec, c, metric) for c in cols}
             for c in cols:
                 if vals[c] is not None:
                     means[c].append(vals[c])
@@ -177,7 +182,7 @@ def markdown(summary: dict, methods: list[str]) -> str:
         hdr = "| object | " + " | ".join(head[c] for c in cols) + " |"
         lines += [f"**{title}**", "", hdr, "|" + "---|" * (len(cols) + 1)]
         for oid, rec in summary["objects"].items():
-            vals = [rec["methods"].get(c, {}).get("metrics", {}).get(metric) for c in cols]
+            vals = [_metric(rec, c, metric) for c in cols]
             lines.append(f"| {oid} {NAMES.get(int(oid), '')} | "
                          + " | ".join("-" if v is None else fmt.format(v) for v in vals) + " |")
         lines.append("")

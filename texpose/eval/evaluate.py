@@ -4,8 +4,8 @@ Per object: ADD(-S) recall at 0.1 d (ADD for non-symmetric objects, ADD-S for
 symmetric ones), proj-2D recall at 5 px, 5 cm 5 deg recall, AUC of the ADD(-S)
 recall curve up to 0.1 d, mean re / te, median re and median z_pred / z_gt.
 Symmetric objects measure re, te and proj-2D against the closest
-symmetry-equivalent GT pose. Every GT instance of
-an evaluated image counts; a missing estimate is a failure.
+symmetry-equivalent GT pose. Every GT instance of an evaluated image counts; a
+missing estimate is a failure.
 """
 from __future__ import annotations
 
@@ -167,6 +167,7 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
         th = cfg.add_threshold * info.diameter
         re = np.array([r.re for r in rs])
         te = np.array([r.te for r in rs])
+        z_ratio = np.array([r.z_ratio for r in rs])
         found = np.array([r.found for r in rs])
         rep.per_object[oid] = {
             "n": len(rs), "n_found": int(found.sum()), "symmetric": bool(sym), "diameter": info.diameter,
@@ -177,7 +178,7 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
             "mean_re_deg": float(re[found].mean()) if found.any() else float("nan"),
             "mean_te_mm": float(te[found].mean()) if found.any() else float("nan"),
             "median_re_deg": float(np.median(re[found])) if found.any() else float("nan"),
-            "median_z_ratio": float(np.median([r.z_ratio for r in rs if r.found])) if found.any() else float("nan"),
+            "median_z_ratio": float(np.median(z_ratio[found])) if found.any() else float("nan"),
         }
         rep.curves[oid] = recall_curve(err / info.diameter, cfg.add_threshold)
     keys = ["add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
