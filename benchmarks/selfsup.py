@@ -18,7 +18,8 @@ the same f_theta and sees the same jittered GT boxes. Every run is cached (a rer
 done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) with the paper's
 LM-O numbers (FACTS.md), the gain of (b) over (a), the median rotation error and depth ratio
 z_pred / z_gt, and the wall time of each stage; writes
-OUT/summary.json and OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)).
+OUT/summary.json (later calls with the same settings add their objects and methods to it) and
+OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)).
 
 Presets: ``tiny`` (a smoke test: minutes per object), ``cpu`` (the config defaults: about an hour
 per object and method on 2 cores), ``gpu`` (the larger settings of texpose/pipeline/config.py).
@@ -102,10 +103,13 @@ def main(argv=None) -> int:
         methods = ["texpose"] + [m for m in methods if m != "texpose"]
     overrides = {**PRESETS[args.preset], **_parse_set(args.set)}
     root = Path(args.out) / args.preset
-    summary: dict = {"preset": args.preset, "threads": args.threads, "overrides": overrides, "objects": {}}
+    summary = _load_summary(root / "summary.json", {"preset": args.preset, "threads": args.threads,
+                                                    "seed": args.seed, "max_images": args.max_images,
+                                                    "dataset": args.dataset, "overrides": overrides})
     for oid in obj_ids:
         train, test = split_images(ds, 2, oid, max_images=args.max_images)
-        rec = {"train_images": len(train), "test_images": len(test), "methods": {}, "timings": {}}
+        rec = summary["objects"].get(oid, {"methods": {}, "timings": {}})
+        rec.update(train_images=len(train), test_images=len(test))
         pre_ck = None
         for m in methods:
             out = root / f"obj_{oid:06d}" / m
@@ -131,8 +135,25 @@ def main(argv=None) -> int:
             plot_recall_curves(curves, root / f"recall_obj_{oid:02d}.png")
         summary["objects"][oid] = rec
         (root / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
-    print(markdown(summary, methods))
+    run = {m for rec in summary["objects"].values() for m in rec["methods"]}
+    print(markdown(summary, [m for m in METHODS if m in run]))
     return 0
+
+
+def _load_summary(path: Path, head: dict) -> dict:
+    """OUT/summary.json of earlier calls with the same settings (``head``), or a new one.
+
+    Calls that run other objects or methods add to it, so the tables cover everything run so far."""
+    head = json.loads(json.dumps(head, default=float))  # as it reads back: tuples -> lists
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"{path}: not valid JSON ({e}); remove it to start a new summary")
+        if all(old.get(k) == v for k, v in head.items()):
+            return {**head, "objects": {int(k): v for k, v in old.get("objects", {}).items()}}
+        print(f"note: {path} was written with other settings; it is replaced")
+    return {**head, "objects": {}}
 
 
 def _pct(x):
