@@ -3,6 +3,7 @@ refinement, and end-to-end smoke runs of the real loop on LM-O at tiny sizes (1 
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 from pathlib import Path
 
@@ -221,7 +222,7 @@ def texpose_run(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.blender
-def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys):
+def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, monkeypatch):
     from texpose.cli import main
 
     cfg_path, out, summary = texpose_run
@@ -254,6 +255,10 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys):
     cfg.overlay_frames = 1
     s = run_selfsup(cfg)
     assert s["ran"] == ["report"]
+    # a change in what evaluate() reports re-runs the evaluations, not the loop
+    ev_mod = importlib.import_module("texpose.eval.evaluate")  # texpose.eval.evaluate is also a function
+    monkeypatch.setattr(ev_mod, "METRICS_VERSION", ev_mod.METRICS_VERSION + 1)
+    assert run_selfsup(cfg)["ran"] == ["eval/syn", "eval/selfsup", "report"]
     # mixing the pretraining CAD renders into fine-tuning re-runs it on both sets of chunks
     cfg.finetune_cad_renders = True
     s = run_selfsup(cfg)

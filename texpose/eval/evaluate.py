@@ -22,6 +22,10 @@ from ..data.results import PoseEstimate
 from .pose_metrics import (AdiMetric, add_error, auc, proj2d_error, re_te, recall, recall_curve,
                            symmetry_transforms)
 
+# Bumped whenever evaluate()'s report changes, so that cached evaluations of the pipeline rerun
+# (2: median_re_deg and median_z_ratio).
+METRICS_VERSION = 2
+
 
 @dataclass
 class EvalConfig:

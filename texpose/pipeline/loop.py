@@ -529,7 +529,10 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
         ck, h_ck = ft["checkpoint"], h_ft
         loops.append(rec)
     # (6)
-    ev_key = {**base, "test_images": sorted(cfg.test_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode}
+    from ..eval.evaluate import METRICS_VERSION
+
+    ev_key = {**base, "test_images": sorted(cfg.test_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode,
+              "metrics": METRICS_VERSION}
     ev0, h0 = run("eval/syn", {**ev_key, "model": h_pre}, lambda d: stage_eval(cfg, ds, pre["checkpoint"], d))
     ev1, h1 = run("eval/selfsup", {**ev_key, "model": h_ck}, lambda d, ck=ck: stage_eval(cfg, ds, ck, d))
     extra = {"loops_detail": loops, "checkpoints": {"syn": pre["checkpoint"], "selfsup": ck}}
