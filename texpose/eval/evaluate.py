@@ -25,6 +25,9 @@ from .pose_metrics import (AdiMetric, add_error, auc, proj2d_error, re_te, recal
 # Bumped whenever evaluate()'s report changes, so that cached evaluations of the pipeline rerun
 # (2: median_re_deg and median_z_ratio).
 METRICS_VERSION = 2
+# the per-object metrics that are also averaged over the objects (and shown by EvalReport.table)
+MEAN_KEYS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
+             "median_re_deg", "median_z_ratio")
 
 
 @dataclass
@@ -69,8 +72,7 @@ class EvalReport:
         return {"per_object": {str(k): v for k, v in self.per_object.items()}, "mean": self.mean}
 
     def table(self) -> str:
-        cols = ["n", "add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
-                "median_re_deg", "median_z_ratio"]
+        cols = ["n", *MEAN_KEYS]
         lines = ["obj   " + " ".join(f"{c:>15}" for c in cols)]
         rows = [(f"{k:<6d}", v) for k, v in sorted(self.per_object.items())] + [("mean  ", self.mean)]
         for name, v in rows:
@@ -173,21 +175,23 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
         te = np.array([r.te for r in rs])
         z_ratio = np.array([r.z_ratio for r in rs])
         found = np.array([r.found for r in rs])
+
+        def over_found(stat, x: np.ndarray) -> float:  # over the instances with an estimate; nan if none
+            return float(stat(x[found])) if found.any() else float("nan")
+
         rep.per_object[oid] = {
             "n": len(rs), "n_found": int(found.sum()), "symmetric": bool(sym), "diameter": info.diameter,
             "add_s_recall": recall(err, th),
             "proj2d_recall": recall(np.array([r.proj2d for r in rs]), cfg.proj2d_px),
             "cm5deg5_recall": float(np.mean((re < cfg.deg) & (te < cfg.cm * 10.0))) if rs else 0.0,
             "auc_add_s": auc(err, th),
-            "mean_re_deg": float(re[found].mean()) if found.any() else float("nan"),
-            "mean_te_mm": float(te[found].mean()) if found.any() else float("nan"),
-            "median_re_deg": float(np.median(re[found])) if found.any() else float("nan"),
-            "median_z_ratio": float(np.median(z_ratio[found])) if found.any() else float("nan"),
+            "mean_re_deg": over_found(np.mean, re),
+            "mean_te_mm": over_found(np.mean, te),
+            "median_re_deg": over_found(np.median, re),
+            "median_z_ratio": over_found(np.median, z_ratio),
         }
         rep.curves[oid] = recall_curve(err / info.diameter, cfg.add_threshold)
-    keys = ["add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
-            "median_re_deg", "median_z_ratio"]
     if rep.per_object:
-        rep.mean = {k: float(np.nanmean([v[k] for v in rep.per_object.values()])) for k in keys}
+        rep.mean = {k: float(np.nanmean([v[k] for v in rep.per_object.values()])) for k in MEAN_KEYS}
         rep.mean["n"] = int(sum(v["n"] for v in rep.per_object.values()))
     return rep
