@@ -138,3 +138,31 @@ def test_atomic_files_get_umask_mode(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE((tmp_path / "x.json").stat().st_mode) == 0o666 & ~umask
+
+
+def test_camera_json_without_intrinsics(tmp_path):
+    """Zoomed crop renders keep cam_K per image only: camera.json has the size, not fx..cy."""
+    from texpose.data import read_camera
+    from texpose.pose.run import synth_config_for
+
+    p = tmp_path / "camera.json"
+    p.write_text(json.dumps({"width": 128, "height": 128, "depth_scale": 0.1, "note": "zoomed crops"}))
+    cam = read_camera(p)
+    assert (cam.width, cam.height, cam.depth_scale, cam.has_K) == (128, 128, 0.1, False)
+    with pytest.raises(DataError, match="no fx/fy/cx/cy"):
+        _ = cam.K
+    write_camera(p, cam)
+    assert read_camera(p) == cam and "fx" not in read_json(p)
+    sd = tmp_path / "train_pbr" / "000000"
+    write_scene_camera(sd / "scene_camera.json", {0: SceneCamera(np.diag([300.0, 300.0, 1.0]))})
+    ds = BopDataset(tmp_path)
+    assert ds.camera == cam and ds.scene(0, "train_pbr").camera(0).cam_K[0, 0] == 300.0
+    s = synth_config_for(ds)
+    assert (s.width, s.height) == (128, 128)
+    # some intrinsics but not all: named
+    p.write_text(json.dumps({"width": 64, "height": 64, "fx": 500.0, "fy": 500.0}))
+    with pytest.raises(DataError, match=r"camera.json: has fx, fy but misses cx, cy"):
+        read_camera(p)
+    p.write_text(json.dumps({"height": 64}))
+    with pytest.raises(DataError, match=r"camera.json: missing width"):
+        read_camera(p)

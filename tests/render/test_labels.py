@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from texpose.data.bop import BopDataset
 from texpose.data.io import read_exr, read_mask, read_rgb
 from texpose.geometry.mesh import load_mesh
 from texpose.geometry.raycast import MeshRaycaster
@@ -57,6 +58,11 @@ def test_labels_crops_supersampled(tiny_job, lmo_root):
     out = run_job(job_from_dict(d).validate(), progress=False)
     chunk = out / "train_pbr" / "000000"
     _check(chunk_accuracy(chunk, {9: MeshRaycaster(load_mesh(duck))}))
+    # a BopDataset opens the crop render: camera.json has the crop size, cam_K is per image
+    ds = BopDataset(out)
+    assert (ds.camera.width, ds.camera.height, ds.camera.has_K) == (64, 64, False)
+    sc = ds.scene(0, "train_pbr")
+    assert len(sc.image_ids) == 3 and sc.rgb(sc.image_ids[0]).shape == (64, 64, 3)
     rgb = read_rgb(chunk / "rgb" / "000001.png").astype(int)
     m = read_mask(chunk / "mask_visib" / "000001_000000.png")
     edge = m ^ np.roll(m, 1, axis=1)

@@ -22,18 +22,26 @@ IMG_EXTS = (".png", ".jpg", ".jpeg", ".tif")
 # ---------------------------------------------------------------- records
 @dataclass
 class CameraInfo:
-    """Dataset-wide camera.json."""
+    """Dataset-wide camera.json. Intrinsics are None where only scene_camera.json has them
+    (zoomed crop renders: a cam_K per image)."""
 
     width: int
     height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
     depth_scale: float = 1.0
 
     @property
+    def has_K(self) -> bool:
+        return self.fx is not None
+
+    @property
     def K(self) -> np.ndarray:
+        if not self.has_K:
+            raise DataError("camera.json has no fx/fy/cx/cy: this dataset has a cam_K per image "
+                            "(scene_camera.json) only")
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
 
@@ -120,15 +128,23 @@ def read_camera(path: str | Path) -> CameraInfo:
     path = Path(path)
     d = read_json(path)
     try:
-        return CameraInfo(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
-                          float(d["cx"]), float(d["cy"]), float(d.get("depth_scale", 1.0)))
+        size = int(d["width"]), int(d["height"])
     except KeyError as e:
         raise DataError(f"{path}: missing {e.args[0]}") from None
+    keys = ("fx", "fy", "cx", "cy")
+    have = [k for k in keys if k in d]
+    if have and len(have) < 4:  # all four or none (per-image cam_K in scene_camera.json)
+        raise DataError(f"{path}: has {', '.join(have)} but misses "
+                        f"{', '.join(k for k in keys if k not in d)} (give all four intrinsics or none)")
+    intr = [float(d[k]) for k in keys] if have else [None] * 4
+    return CameraInfo(*size, *intr, float(d.get("depth_scale", 1.0)))
 
 
 def write_camera(path: str | Path, cam: CameraInfo) -> None:
-    write_json(path, {"cx": cam.cx, "cy": cam.cy, "depth_scale": cam.depth_scale, "fx": cam.fx,
-                      "fy": cam.fy, "height": cam.height, "width": cam.width})
+    d = {"depth_scale": cam.depth_scale, "height": cam.height, "width": cam.width}
+    if cam.has_K:
+        d.update(cx=cam.cx, cy=cam.cy, fx=cam.fx, fy=cam.fy)
+    write_json(path, dict(sorted(d.items())))
 
 
 def read_scene_camera(path: str | Path) -> dict[int, SceneCamera]:

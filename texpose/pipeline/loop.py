@@ -225,7 +225,10 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
     cam = ds.camera
     if cam is None:
         raise DataError(f"{ds.root / 'camera.json'}: needed for the render resolution")
-    K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+    if not cam.has_K:
+        raise DataError(f"{ds.root / 'camera.json'}: needs fx, fy, cx, cy for the full-image render camera "
+                        f"(this dataset has a cam_K per image only)")
+    K = cam.K.reshape(-1).tolist()
     return JobSpec(
         objects=[ObjectSpec(path=model, obj_id=oid,
                             material=MaterialSpec(kind="texture", emission=tuple(cfg.render_emission)))],

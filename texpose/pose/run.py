@@ -32,7 +32,9 @@ def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
     cfg = SynthConfig()
     cam = dataset.camera
     if cam is not None:
-        cfg = replace(cfg, width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
+        cfg = replace(cfg, width=cam.width, height=cam.height)
+        if cam.has_K:
+            cfg = replace(cfg, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
     return replace(cfg, **overrides)
 
 
