@@ -128,6 +128,9 @@ def main(argv=None) -> int:
             rec["methods"][m] = {"metrics": s["metrics"]["selfsup"]["per_object"][str(oid)],
                                  "curve": _stage_result(out, "eval/selfsup")["curves"].get(str(oid)),
                                  "wall_s_this_call": wall}
+            if "per_loop" in s["metrics"]:  # --set loops=K: every loop's model on the test images
+                rec["methods"][m]["per_loop"] = [{"loop": r["loop"], "metrics": r["per_object"][str(oid)]}
+                                                 for r in s["metrics"]["per_loop"]]
             rec["timings"][m] = {k: v["wall_s"] for k, v in s["timings"].items()}
         curves = {({"syn": "(a) synthetic-only"} | METHODS)[k]: (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
                   for k, v in rec["methods"].items() if v.get("curve")}
@@ -206,6 +209,18 @@ def markdown(summary: dict, methods: list[str]) -> str:
             vals = [_metric(rec, c, metric) for c in cols]
             lines.append(f"| {oid} {NAMES.get(int(oid), '')} | "
                          + " | ".join("-" if v is None else fmt.format(v) for v in vals) + " |")
+        lines.append("")
+    # loops > 1: does each loop help?
+    rows = [(oid, m, r) for oid, rec in summary["objects"].items() for m, v in rec["methods"].items()
+            for r in v.get("per_loop", [])]
+    if rows:
+        lines += ["**Per loop** ((a) is loop 0)", "", "| object | method | loop | ADD(-S) % | proj-2D % | 5cm5deg % | "
+                  "median rotation error, deg | median z_pred / z_gt |", "|" + "---|" * 8]
+        for oid, m, r in rows:
+            x = r["metrics"]
+            lines.append(f"| {oid} {NAMES.get(int(oid), '')} | {m} | {r['loop']} | {_pct(x.get('add_s_recall'))} | "
+                         f"{_pct(x.get('proj2d_recall'))} | {_pct(x.get('cm5deg5_recall'))} | "
+                         f"{x.get('median_re_deg', float('nan')):.1f} | {x.get('median_z_ratio', float('nan')):.3f} |")
         lines.append("")
     # wall time per stage
     stages: list[str] = []

@@ -280,7 +280,7 @@ def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
                                  loops=2, **TINY))
     s = run_selfsup(cfg)
     assert s["ran"] == ["pretrain", "loop1/labels", "loop1/pseudo", "loop1/finetune", "loop2/labels",
-                        "loop2/pseudo", "loop2/finetune", "eval/syn", "eval/selfsup", "report"]
+                        "loop2/pseudo", "loop2/finetune", "eval/syn", "eval/selfsup", "eval/loop1", "report"]
     # loop 2 starts from loop 1's fine-tuned model; the final model is loop 2's
     out = Path(cfg.out)
     ck2 = load_checkpoint(out / "loop2" / "finetune" / "checkpoint.pt")
@@ -289,6 +289,14 @@ def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
         str(out / "loop2" / "finetune" / "checkpoint.pt")
     m, _ = _check_outputs(Path(cfg.out), n_test_instances=4)
     assert m["scheme"] == "pseudo"
+    # each loop's model evaluated: loop 1 from its own checkpoint, the last one is "selfsup"
+    assert [r["loop"] for r in m["per_loop"]] == [1, 2] and m["per_loop"][1]["mean"] == m["selfsup"]["mean"]
+    ev1 = json.loads((out / "eval" / "loop1" / ".done.json").read_text())["result"]
+    assert m["per_loop"][0]["mean"] == ev1["metrics"]["mean"]
+    assert "per_loop_curves" not in m
+    from texpose.data import read_results
+
+    assert read_results(ev1["results"])[0].obj_id == 9
     ref = m["loops_detail"][0]["refine"]["9"]
     assert ref["iou_after"] >= ref["iou_before"]
     # the same pretrained model as the texpose run: identical synthetic-only results

@@ -371,6 +371,8 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     out = Path(cfg.out)
     name = {"texpose": "TexPose", "pseudo": "pseudo-pose", "gt": "GT-fed"}[cfg.scheme]
     m0, m1 = ev0["metrics"], ev1["metrics"]
+    extra = dict(extra)
+    per_loop = extra.pop("per_loop_curves", None) or {str(cfg.loops): ev1["curves"]}  # plotted, not in the JSON
     metrics = {
         "scheme": cfg.scheme, "loops": cfg.loops, "train_images": len(cfg.train_images),
         "test_images": len(cfg.test_images),
@@ -385,9 +387,11 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     shutil.copyfile(ev1["results"], d / "results_selfsup.csv")
     curves = {}
     for k in m1["per_object"]:
-        for tag, ev in (("syn", ev0), (name, ev1)):
-            if k in ev["curves"]:
-                th, r = ev["curves"][k]
+        runs = [("syn", ev0["curves"])] + [(name if len(per_loop) == 1 else f"{name} loop {L}", c)
+                                           for L, c in per_loop.items()]
+        for tag, cv in runs:
+            if k in cv:
+                th, r = cv[k]
                 curves[f"obj {k} {tag}"] = (np.asarray(th), np.asarray(r))
     if curves:
         plot_recall_curves(curves, d / "recall_add_s.png")
@@ -489,7 +493,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
               "batch_size": cfg.batch_size, "views": cfg.views, "depth_mm": cfg.depth_mm}
     if cfg.finetune_cad_renders:  # only when on: runs without it keep their cached fine-tuning
         ft_key["cad_renders"] = h_cr
-    loops = []
+    loops, loop_models = [], []
     for L in range(1, cfg.loops + 1):
         p = f"loop{L}"
         if cfg.scheme == "gt":
@@ -531,6 +535,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                            lambda d, ck=ck, chunks=chunks: stage_finetune_renders(cfg, ds, ck, chunks, pre, d))
         ck, h_ck = ft["checkpoint"], h_ft
         loops.append(rec)
+        loop_models.append((ck, h_ck))
     # (6)
     from ..eval.evaluate import METRICS_VERSION
 
@@ -539,9 +544,16 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
     ev0, h0 = run("eval/syn", {**ev_key, "model": h_pre}, lambda d: stage_eval(cfg, ds, pre["checkpoint"], d))
     ev1, h1 = run("eval/selfsup", {**ev_key, "model": h_ck}, lambda d, ck=ck: stage_eval(cfg, ds, ck, d))
     extra = {"loops_detail": loops, "checkpoints": {"syn": pre["checkpoint"], "selfsup": ck}}
-    rep, _ = run("report", {"syn": h0, "selfsup": h1, "scheme": cfg.scheme, "overlay_frames": cfg.overlay_frames,
-                            "out": str(out.resolve())},
-                 lambda d: stage_report(cfg, ds, ev0, ev1, extra, d))
+    rep_key = {"syn": h0, "selfsup": h1, "scheme": cfg.scheme, "overlay_frames": cfg.overlay_frames,
+               "out": str(out.resolve())}
+    if cfg.loops > 1:  # does another loop help? each earlier loop's model on the same test images
+        evs = [run(f"eval/loop{L}", {**ev_key, "model": h}, lambda d, c=c: stage_eval(cfg, ds, c, d))
+               for L, (c, h) in enumerate(loop_models[:-1], 1)] + [(ev1, h1)]
+        extra["per_loop"] = [{"loop": L, "mean": ev["metrics"]["mean"], "per_object": ev["metrics"]["per_object"]}
+                             for L, (ev, _) in enumerate(evs, 1)]
+        extra["per_loop_curves"] = {str(L): ev["curves"] for L, (ev, _) in enumerate(evs, 1)}
+        rep_key["loops"] = [h for _, h in evs]
+    rep, _ = run("report", rep_key, lambda d: stage_report(cfg, ds, ev0, ev1, extra, d))
     metrics = read_json(out / "metrics.json")
     return {"metrics": metrics, "ran": runner.ran, "skipped": runner.skipped,
             "timings": read_json(out / "timings.json"), "table_syn": ev0.get("table"),
