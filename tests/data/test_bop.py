@@ -157,8 +157,9 @@ def test_camera_json_without_intrinsics(tmp_path):
     write_scene_camera(sd / "scene_camera.json", {0: SceneCamera(np.diag([300.0, 300.0, 1.0]))})
     ds = BopDataset(tmp_path)
     assert ds.camera == cam and ds.scene(0, "train_pbr").camera(0).cam_K[0, 0] == 300.0
-    s = synth_config_for(ds)
-    assert (s.width, s.height) == (128, 128)
+    from texpose.pose.synth import SynthConfig
+
+    assert synth_config_for(ds) == SynthConfig()  # no full-image camera: the defaults
     # some intrinsics but not all: named
     p.write_text(json.dumps({"width": 64, "height": 64, "fx": 500.0, "fy": 500.0}))
     with pytest.raises(DataError, match=r"camera.json: has fx, fy but misses cx, cy"):

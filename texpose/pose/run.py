@@ -28,13 +28,12 @@ def load_objects(dataset: BopDataset, obj_ids: list[int]):
 
 
 def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
-    """SynthConfig with the dataset's camera (camera.json) when it has one."""
+    """SynthConfig with the dataset's camera (camera.json) when it has one with intrinsics; a camera.json
+    of zoomed crops (size only, cam_K per image) is no full-image camera: the defaults stay."""
     cfg = SynthConfig()
     cam = dataset.camera
-    if cam is not None:
-        cfg = replace(cfg, width=cam.width, height=cam.height)
-        if cam.has_K:
-            cfg = replace(cfg, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
+    if cam is not None and cam.has_K:
+        cfg = replace(cfg, width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
     return replace(cfg, **overrides)
 
 
