@@ -360,7 +360,9 @@ def _zoom_on(gts: list, casters: dict, K: np.ndarray, size: int = 256):
     return crop_from_bbox([x0, y0, x1 - x0, y1 - y0], size, pad_scale=2.0)
 
 
-def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra: dict, d: Path) -> dict:
+def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra: dict, d: Path,
+                 loop_evs: list[dict] | None = None) -> dict:
+    """``loop_evs``: with several loops, the evaluation of each loop's model (the last is ``ev1``)."""
     import cv2
 
     from ..eval.overlay import BLUE, GREEN, RED, pose_overlay, tile
@@ -371,8 +373,6 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     out = Path(cfg.out)
     name = {"texpose": "TexPose", "pseudo": "pseudo-pose", "gt": "GT-fed"}[cfg.scheme]
     m0, m1 = ev0["metrics"], ev1["metrics"]
-    extra = dict(extra)
-    per_loop = extra.pop("per_loop_curves", None) or {str(cfg.loops): ev1["curves"]}  # plotted, not in the JSON
     metrics = {
         "scheme": cfg.scheme, "loops": cfg.loops, "train_images": len(cfg.train_images),
         "test_images": len(cfg.test_images),
@@ -382,16 +382,19 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
                  "mean": _gain(m0["mean"], m1["mean"])},
         **extra,
     }
+    if loop_evs:
+        metrics["per_loop"] = [{"loop": L, "mean": ev["metrics"]["mean"], "per_object": ev["metrics"]["per_object"]}
+                               for L, ev in enumerate(loop_evs, 1)]
     write_json(d / "metrics.json", metrics)
     shutil.copyfile(ev0["results"], d / "results_syn.csv")
     shutil.copyfile(ev1["results"], d / "results_selfsup.csv")
     curves = {}
     for k in m1["per_object"]:
-        runs = [("syn", ev0["curves"])] + [(name if len(per_loop) == 1 else f"{name} loop {L}", c)
-                                           for L, c in per_loop.items()]
-        for tag, cv in runs:
-            if k in cv:
-                th, r = cv[k]
+        runs = [("syn", ev0), (name, ev1)] if not loop_evs else \
+            [("syn", ev0)] + [(f"{name} loop {L}", ev) for L, ev in enumerate(loop_evs, 1)]
+        for tag, ev in runs:
+            if k in ev["curves"]:
+                th, r = ev["curves"][k]
                 curves[f"obj {k} {tag}"] = (np.asarray(th), np.asarray(r))
     if curves:
         plot_recall_curves(curves, d / "recall_add_s.png")
@@ -546,14 +549,13 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
     extra = {"loops_detail": loops, "checkpoints": {"syn": pre["checkpoint"], "selfsup": ck}}
     rep_key = {"syn": h0, "selfsup": h1, "scheme": cfg.scheme, "overlay_frames": cfg.overlay_frames,
                "out": str(out.resolve())}
+    loop_evs = None
     if cfg.loops > 1:  # does another loop help? each earlier loop's model on the same test images
         evs = [run(f"eval/loop{L}", {**ev_key, "model": h}, lambda d, c=c: stage_eval(cfg, ds, c, d))
                for L, (c, h) in enumerate(loop_models[:-1], 1)] + [(ev1, h1)]
-        extra["per_loop"] = [{"loop": L, "mean": ev["metrics"]["mean"], "per_object": ev["metrics"]["per_object"]}
-                             for L, (ev, _) in enumerate(evs, 1)]
-        extra["per_loop_curves"] = {str(L): ev["curves"] for L, (ev, _) in enumerate(evs, 1)}
+        loop_evs = [ev for ev, _ in evs]
         rep_key["loops"] = [h for _, h in evs]
-    rep, _ = run("report", rep_key, lambda d: stage_report(cfg, ds, ev0, ev1, extra, d))
+    rep, _ = run("report", rep_key, lambda d: stage_report(cfg, ds, ev0, ev1, extra, d, loop_evs))
     metrics = read_json(out / "metrics.json")
     return {"metrics": metrics, "ran": runner.ran, "skipped": runner.skipped,
             "timings": read_json(out / "timings.json"), "table_syn": ev0.get("table"),
