@@ -75,6 +75,19 @@ def _stage_result(out: Path, stage: str) -> dict:
     return json.loads((out / stage / ".done.json").read_text())["result"]
 
 
+def train_stats(out: Path) -> dict:
+    """Iterations and median crops/s of pretraining and of each loop's fine-tuning (their history.json).
+
+    Both are time-boxed, so these say how far a run got on this machine: (a) depends on them."""
+    stats = {}
+    for h in [out / "pretrain" / "history.json"] + sorted(out.glob("loop*/finetune/history.json")):
+        if h.is_file() and (rows := json.loads(h.read_text())):
+            stats[str(h.parent.relative_to(out))] = {
+                "iterations": int(rows[-1]["iteration"]),
+                "crops_per_s": float(np.median([r["crops_per_s"] for r in rows if "crops_per_s" in r] or [np.nan]))}
+    return stats
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--obj-ids", default="1,5,9,12")
@@ -132,6 +145,7 @@ def main(argv=None) -> int:
                 rec["methods"][m]["per_loop"] = [{"loop": r["loop"], "metrics": r["per_object"][str(oid)]}
                                                  for r in s["metrics"]["per_loop"]]
             rec["timings"][m] = {k: v["wall_s"] for k, v in s["timings"].items()}
+            rec.setdefault("training", {})[m] = train_stats(out)
         curves = {({"syn": "(a) synthetic-only"} | METHODS)[k]: (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
                   for k, v in rec["methods"].items() if v.get("curve")}
         if curves:
@@ -239,6 +253,12 @@ def markdown(summary: dict, methods: list[str]) -> str:
                 agg[k.split("/obj_")[0]] = agg.get(k.split("/obj_")[0], 0.0) + v
             lines.append(f"| {oid} | {m} | " + " | ".join(f"{agg[s]:.0f}" if s in agg else "-" for s in stages)
                          + f" | {sum(agg.values()):.0f} |")
+    rows = [(oid, m, k, v) for oid, rec in summary["objects"].items()
+            for m, t in rec.get("training", {}).items() for k, v in t.items()]
+    if rows:
+        lines += ["", "**Training reached** (time-boxed: slower machines get fewer iterations)", "",
+                  "| object | method | stage | iterations | median crops/s |", "|---|---|---|---|---|"]
+        lines += [f"| {oid} | {m} | {k} | {v['iterations']} | {v['crops_per_s']:.0f} |" for oid, m, k, v in rows]
     return "\n".join(lines)
 
 
