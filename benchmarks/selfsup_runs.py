@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from selfsup import NAMES  # noqa: E402  (the benchmark's object names)
+from selfsup import NAMES, _metric  # noqa: E402  (the benchmark's object names and metric lookup)
 
 
 def find_summary(arg: str) -> Path:
@@ -56,9 +56,7 @@ def gains(runs: list[tuple[str, dict]], metric: str = "add_s_recall") -> dict[in
     out: dict[int, list] = {}
     for label, s in runs:
         for oid, rec in s["objects"].items():
-            m = rec.get("methods", {})
-            a = m.get("syn", {}).get("metrics", {}).get(metric)
-            b = m.get("texpose", {}).get("metrics", {}).get(metric)
+            a, b = _metric(rec, "syn", metric), _metric(rec, "texpose", metric)
             its = rec.get("training", {}).get("texpose", {}).get("pretrain", {}).get("iterations")
             if a is not None and b is not None:
                 out.setdefault(int(oid), []).append({"run": label, "a": float(a), "b": float(b), "pretrain_its": its})
@@ -70,11 +68,12 @@ def markdown(per_obj: dict[int, list[dict]], metric: str = "add_s_recall") -> st
     lines = [f"**{metric}, %: (a) synthetic-only -> (b) TexPose, per run**", "",
              "| object | runs | (a) -> (b) per run | gain per run | pretraining its. | mean (a) | mean (b) | mean gain |",
              "|---|---|---|---|---|---|---|---|"]
-    pooled = []
+    pooled, obj_means = [], []
     for oid, rows in per_obj.items():
         a = np.array([r["a"] for r in rows]) * 100
         b = np.array([r["b"] for r in rows]) * 100
         pooled += list(b - a)
+        obj_means.append((b - a).mean())
         lines.append(f"| {oid} {NAMES.get(oid, '')} | {len(rows)} | "
                      + "; ".join(f"{x:.1f} -> {y:.1f}" for x, y in zip(a, b)) + " | "
                      + "; ".join(f"{g:+.1f}" for g in b - a) + " | "
@@ -83,7 +82,6 @@ def markdown(per_obj: dict[int, list[dict]], metric: str = "add_s_recall") -> st
     if pooled:
         g = np.array(pooled)
         se = g.std(ddof=1) / np.sqrt(len(g)) if len(g) > 1 else float("nan")
-        obj_means = [np.mean([r["b"] - r["a"] for r in rows]) * 100 for rows in per_obj.values()]
         lines += ["", f"Over {len(g)} (object, run) pairs: mean gain {g.mean():+.1f} points, standard error "
                       f"{se:.1f}, range {g.min():+.1f} to {g.max():+.1f}; mean of the {len(obj_means)} "
                       f"per-object means {np.mean(obj_means):+.1f}. The paper's mean gain on LM-O is +13.8."]

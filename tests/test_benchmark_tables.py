@@ -50,7 +50,6 @@ def test_markdown_gain_means_and_per_loop(bench):
     assert "Per loop" not in bench.markdown(summary, ["texpose"])
 
 
-
 def test_runs_table_pools_gains_over_runs(tmp_path, capsys):
     runs = _load("selfsup_runs")
 
