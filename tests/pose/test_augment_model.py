@@ -98,6 +98,28 @@ def test_per_object_heads_are_selected_by_index():
     assert not torch.allclose(a, b)
 
 
+def test_channels_last_computes_what_nchw_does_and_loads_its_weights():
+    """The NHWC layout is a speed setting only: same outputs and gradients, and a state dict of one
+    layout loads into the other (checkpoints of either kind stay usable)."""
+    torch.manual_seed(0)
+    nchw = PoseNet(PoseModelConfig(input_size=32, num_objects=2, patch_pnp=True, channels_last=False))
+    nhwc = PoseNet(PoseModelConfig(input_size=32, num_objects=2, patch_pnp=True))
+    nhwc.load_state_dict(nchw.state_dict())
+    assert nhwc.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+    x, oi = torch.rand(3, 3, 32, 32), torch.tensor([0, 1, 1])
+    a, b = nchw(x, oi), nhwc(x, oi)
+    assert set(a) == set(b) == {"mask_logits", "xyz", "rot6d_allo", "site"}
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-4, rtol=1e-4)
+    sum(v.square().sum() for v in a.values()).backward()
+    sum(v.square().sum() for v in b.values()).backward()
+    for p, q in zip(nchw.parameters(), nhwc.parameters()):  # float32 summation order differs: ~1e-3
+        assert float((p.grad - q.grad).norm()) <= 1e-2 * float(p.grad.norm()) + 1e-6
+    back = PoseNet(PoseModelConfig(input_size=32, num_objects=2, patch_pnp=True, channels_last=False))
+    back.load_state_dict(nhwc.state_dict())
+    torch.testing.assert_close(back(x, oi)["xyz"], b["xyz"], atol=1e-4, rtol=1e-4)
+
+
 def test_site_roundtrip():
     rng = np.random.default_rng(0)
     T = np.stack([make_T(axis_angle_to_matrix(rng.normal(size=3)), np.array([30.0, -20, 600]) + rng.normal(size=3) * 20)

@@ -92,13 +92,17 @@ class PoseNet(nn.Module):
         g = (torch.arange(s, dtype=torch.float32) + 0.5) / s - 0.5
         yy, xx = torch.meshgrid(g, g, indexing="ij")
         self.register_buffer("coords", torch.stack([xx, yy])[None], persistent=False)
+        # NHWC: oneDNN's convolutions run faster on a CPU (benchmarks/pose_throughput.py);
+        # .to(device) and load_state_dict keep the layout
+        self._fmt = torch.channels_last if cfg.channels_last else torch.contiguous_format
+        self.to(memory_format=self._fmt)
 
     def forward(self, img: torch.Tensor, obj_index: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         B, C, H, W = img.shape
         S = self.cfg.input_size
         if C != 3 or H != S or W != S:
             raise ValueError(f"PoseNet expects (B, 3, {S}, {S}) crops, got {tuple(img.shape)}")
-        x = self.stem(img)
+        x = self.stem(img.contiguous(memory_format=self._fmt))
         feats = [x]
         for st in self.stages:
             x = st(x)
@@ -107,7 +111,7 @@ class PoseNet(nn.Module):
         for i in range(len(feats) - 2, -1, -1):
             y = F.interpolate(y, size=feats[i].shape[-2:], mode="bilinear", align_corners=False)
             y = self.refine[i](y + self.lateral[i](feats[i]))
-        out = self.head(self.out_conv(y)).view(B, self.cfg.num_objects, 4, *y.shape[-2:])
+        out = self.head(self.out_conv(y)).reshape(B, self.cfg.num_objects, 4, *y.shape[-2:])
         if obj_index is None:
             if self.cfg.num_objects != 1:
                 raise ValueError("a multi-object PoseNet needs obj_index (B,)")

@@ -104,7 +104,8 @@ class PoseTrainer:
         self.progress = progress
         cfg.model.num_objects = len(cfg.obj_ids)
         self.model = PoseNet(cfg.model).to(cfg.device)
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.augment = Augmenter(cfg.augment)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)

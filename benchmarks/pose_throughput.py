@@ -1,0 +1,108 @@
+"""Training and inference throughput of PoseNet: the former setting (NCHW activations, AdamW's
+per-parameter loop on a CPU: the baseline) against the fused AdamW, and the fused AdamW with
+NHWC (channels_last) activations, the default; measured in the same run on the same crops.
+
+    python benchmarks/pose_throughput.py [--obj-id 1] [--iters 40] [--rounds 5] [--threads N]
+                                         [--input-size 64] [--device cpu]
+
+Ray-casts 256 labelled crops of the LM-O model (as pretraining does), then times whole
+PoseTrainer.step() calls (batch assembly, augmentation, forward, the losses with the
+Patch-PnP head, backward, AdamW) and eval-mode forward passes (batch 32). The
+variants take turns for --rounds rounds so that drift in machine speed hits all alike;
+the figure per variant is its median round. Prints crops/s and the ratio to the baseline.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--obj-id", type=int, default=1)
+    ap.add_argument("--iters", type=int, default=40, help="training steps per round and layout")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--input-size", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=None, help="default: all cores")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--dataset", default=str(LMO))
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from texpose.data.bop import BopDataset
+    from texpose.pose.config import PoseModelConfig, PoseTrainConfig
+    from texpose.pose.run import load_objects
+    from texpose.pose.synth import SynthConfig, synth_crops
+    from texpose.pose.train import PoseTrainer
+    from texpose.runinfo import set_threads
+
+    threads = set_threads(args.threads)
+    ds = BopDataset(args.dataset)
+    objs, casters = load_objects(ds, [args.obj_id])
+    bank = synth_crops(casters[0].mesh, 256, args.input_size, np.random.default_rng(0),
+                       SynthConfig(views="upper"), syms=objs[0].syms, caster=casters[0], progress=False)
+    # name: (channels_last, fused AdamW)
+    layouts = {"NCHW, AdamW loop": (False, False), "NCHW, fused AdamW": (False, True),
+               "NHWC, fused AdamW (default)": (True, True)}
+    train_rate = {k: [] for k in layouts}
+    infer_rate = {k: [] for k in layouts}
+    x = torch.from_numpy(bank.rgb[:32]).permute(0, 3, 1, 2).float().div(255).to(args.device)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainers = {}
+        for name, (cl, fused) in layouts.items():
+            cfg = PoseTrainConfig(obj_ids=[args.obj_id], device=args.device, seed=0, threads=args.threads,
+                                  model=PoseModelConfig(input_size=args.input_size, patch_pnp=True,
+                                                        channels_last=cl))
+            tr = trainers[name] = PoseTrainer(cfg, objs, bank, Path(tmp) / f"v{len(trainers)}", resume=False,
+                                              progress=False)
+            if not fused:
+                tr.opt = torch.optim.AdamW(tr.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+            for _ in range(3):  # warm-up: oneDNN picks its kernels on the first calls
+                trainers[name].step()
+        for _ in range(args.rounds):
+            for name, tr in trainers.items():
+                t0 = time.perf_counter()
+                for _ in range(args.iters):
+                    tr.step()
+                _sync(args.device)
+                train_rate[name].append(args.iters * tr.cfg.batch_size / (time.perf_counter() - t0))
+                tr.model.eval()
+                with torch.inference_mode():
+                    tr.model(x)
+                    t0 = time.perf_counter()
+                    for _ in range(args.iters):
+                        tr.model(x)
+                    _sync(args.device)
+                infer_rate[name].append(args.iters * len(x) / (time.perf_counter() - t0))
+    print(f"PoseNet {args.input_size} px, patch-PnP head, batch 32, {threads} threads, {args.device}, "
+          f"median of {args.rounds} rounds of {args.iters} iterations")
+    print("| variant | train crops/s | ratio | inference crops/s | ratio |")
+    print("|---|---|---|---|---|")
+    base = next(iter(layouts))
+    base_t, base_i = statistics.median(train_rate[base]), statistics.median(infer_rate[base])
+    for name in layouts:
+        t, i = statistics.median(train_rate[name]), statistics.median(infer_rate[name])
+        print(f"| {name} | {t:.1f} | {t / base_t:.2f} | {i:.1f} | {i / base_i:.2f} |")
+    return 0
+
+
+def _sync(device: str) -> None:
+    import torch
+
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
