@@ -20,7 +20,7 @@ class PoseModelConfig:
     patch_pnp: bool = False           # optional learned Patch-PnP head (allocentric 6D R + SITE)
     patch_pnp_detach: bool = True     # head input detached from the maps (FACTS: end-to-end wrecks xyz early)
     pad_scale: float = 1.5            # crop side = pad_scale * max(box w, h)
-    channels_last: bool = True        # NHWC activations: oneDNN convolutions run ~20 % faster on a CPU
+    channels_last: bool = True        # NHWC activations: oneDNN convolutions run ~25 % faster on a CPU
 
     @property
     def output_size(self) -> int:
