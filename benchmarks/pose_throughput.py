@@ -53,14 +53,14 @@ def main(argv=None) -> int:
     bank = synth_crops(casters[0].mesh, 256, args.input_size, np.random.default_rng(0),
                        SynthConfig(views="upper"), syms=objs[0].syms, caster=casters[0], progress=False)
     # name: (channels_last, fused AdamW)
-    layouts = {"NCHW, AdamW loop": (False, False), "NCHW, fused AdamW": (False, True),
+    variants = {"NCHW, AdamW loop": (False, False), "NCHW, fused AdamW": (False, True),
                "NHWC, fused AdamW (default)": (True, True)}
-    train_rate = {k: [] for k in layouts}
-    infer_rate = {k: [] for k in layouts}
+    train_rate = {k: [] for k in variants}
+    infer_rate = {k: [] for k in variants}
     x = torch.from_numpy(bank.rgb[:32]).permute(0, 3, 1, 2).float().div(255).to(args.device)
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {}
-        for name, (cl, fused) in layouts.items():
+        for name, (cl, fused) in variants.items():
             cfg = PoseTrainConfig(obj_ids=[args.obj_id], device=args.device, seed=0, threads=args.threads,
                                   model=PoseModelConfig(input_size=args.input_size, patch_pnp=True,
                                                         channels_last=cl))
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
             if not fused:
                 tr.opt = torch.optim.AdamW(tr.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
             for _ in range(3):  # warm-up: oneDNN picks its kernels on the first calls
-                trainers[name].step()
+                tr.step()
         for _ in range(args.rounds):
             for name, tr in trainers.items():
                 t0 = time.perf_counter()
@@ -89,9 +89,9 @@ def main(argv=None) -> int:
           f"median of {args.rounds} rounds of {args.iters} iterations")
     print("| variant | train crops/s | ratio | inference crops/s | ratio |")
     print("|---|---|---|---|---|")
-    base = next(iter(layouts))
+    base = next(iter(variants))
     base_t, base_i = statistics.median(train_rate[base]), statistics.median(infer_rate[base])
-    for name in layouts:
+    for name in variants:
         t, i = statistics.median(train_rate[name]), statistics.median(infer_rate[name])
         print(f"| {name} | {t:.1f} | {t / base_t:.2f} | {i:.1f} | {i / base_i:.2f} |")
     return 0
