@@ -230,7 +230,7 @@ def main(argv=None) -> int:
         fcfg = FieldConfig(geo_depth=args.geo_depth, geo_width=args.geo_width, geo_skip=args.geo_depth // 2,
                            head_width=args.head_width)
         t0 = time.perf_counter()
-        pre = pretrain_geometry(mesh, PretrainConfig(iters=args.pretrain_iters, field=fcfg, bf16=True,
+        pre = pretrain_geometry(mesh, PretrainConfig(iters=args.pretrain_iters, field=fcfg,
                                                      seed=args.seed, progress=False), out / f"obj{obj}")
         res_obj["pretrain"] = {"iters": args.pretrain_iters, "seconds": time.perf_counter() - t0,
                                "final": {k: float(np.mean(pre.history[k][-20:])) for k in ("rgb", "mask", "depth")}}
@@ -251,7 +251,7 @@ def main(argv=None) -> int:
                                 texture_encoding=args.texture_encoding, static_pe_freqs=args.static_pe_freqs,
                                 static_view_dirs=args.view_dirs, static_colour=args.static_colour,
                                 grid_cell_px=args.grid_cell_px,
-                                bf16=True, seed=args.seed, progress=False, ckpt_every=0)
+                                seed=args.seed, progress=False, ckpt_every=0)
             tr = TextureTrainer(pre, dset, cfg, out / f"obj{obj}" / name)
             curve = []
             fld_render = lambda t, f=None: render_view(f or tr.field, caster, t["T"], t["K"], 0, 0,  # noqa: E731

@@ -69,6 +69,6 @@ def pretrained(scene):
     from texpose.texture.trainer import PretrainConfig, pretrain_geometry
 
     cad = scene[0]
-    cfg = PretrainConfig(iters=250, rays=768, n_views=24, view_size=40, bf16=True, progress=False,
+    cfg = PretrainConfig(iters=250, rays=768, n_views=24, view_size=40, progress=False,
                          field=FieldConfig(geo_depth=4, geo_width=64, geo_skip=2, head_depth=2, head_width=64))
     return pretrain_geometry(cad, cfg)

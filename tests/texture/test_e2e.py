@@ -34,7 +34,7 @@ def test_learns_texture_from_noisy_poses(pretrained, scene, tmp_path):
     cad, real, imgs, T_gt, T_noisy = scene
     caster = MeshRaycaster(cad)
     ds = TextureDataset(_views(cad, imgs, T_noisy, range(6), caster), cad, caster, CROP)
-    cfg = TextureConfig(iters=int(os.environ.get("E2E_ITERS", 120)), batch_images=4, patch=16, bf16=True, progress=False, ckpt_every=0, seed=1,
+    cfg = TextureConfig(iters=int(os.environ.get("E2E_ITERS", 120)), batch_images=4, patch=16, progress=False, ckpt_every=0, seed=1,
                         lr=5e-3, lr_end=5e-4)  # the toy object tolerates a faster rate
     tr = TextureTrainer(pretrained, ds, cfg, tmp_path)
     hist = tr.train()

@@ -162,3 +162,24 @@ def test_unpremultiply_hits_and_fill_holes():
     assert torch.equal(out[2], rgb[2])                              # misses stay on black
     assert torch.equal(_unpremultiply(c, hit).rgb[1], torch.zeros(3))
     assert torch.equal(out, _unpremultiply(c, hit, fill).rgb) and torch.equal(c.opacity, op)
+
+
+def test_bf16_autocast_renders_like_fp32_and_auto_follows_the_hardware(pretrained, scene, monkeypatch):
+    """bf16 (forced on, emulated where the CPU lacks it) changes the render by rounding only;
+    ``None`` picks bf16 only where the CPU runs it natively."""
+    from texpose.texture import rays as R
+
+    cad, _, _, T_gt, _ = scene
+    rb, _ = cast(MeshRaycaster(cad), T_gt[0], CAM_K, IMG_H, IMG_W)
+    hit = rb.hit
+    a = R.render_rays(pretrained, rb, "pretrain", SamplerConfig(), bf16=False).full
+    b = R.render_rays(pretrained, rb, "pretrain", SamplerConfig(), bf16=True).full
+    assert b.rgb.dtype == torch.float32
+    assert (a.rgb - b.rgb).abs().median() < 0.02
+    assert (a.opacity[hit] - b.opacity[hit]).abs().median() < 0.02
+    assert (a.depth[hit] - b.depth[hit]).abs().median() < 2.0  # mm
+    for native, want in ((False, False), (True, True)):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda n=native: n)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+        assert R.resolve_bf16(None, "cpu") is want
+        assert R.resolve_bf16(True, "cpu") is True and R.resolve_bf16(False, "cpu") is False

@@ -59,7 +59,7 @@ class LearnBakeConfig:
     static_view_dirs: bool = False      # True: the static head sees the view direction (paper)
     static_colour: str = "surface"      # CAD-hit rays take the head at their hit point; 'volume': NeRF
     vgg19_weights: str | None = None
-    bf16: bool = True
+    bf16: bool | None = None            # bf16 autocast; None: where it runs natively (AVX512-BF16 / AMX, CUDA)
     device: str = "cpu"
     seed: int = 0
     resume: bool = True

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
 from .field import FieldConfig, TextureField, build_field
 from .frame import FieldFrame
 from .losses import PatchDiscriminator, d_loss, g_adv_loss, pretrain_loss, rec_loss, reg_loss
-from .rays import RayBatch, autocast_ctx, render_rays
+from .rays import RayBatch, autocast_ctx, render_rays, resolve_bf16
 from .sampler import SamplerConfig
 
 log = logging.getLogger(__name__)
@@ -48,7 +48,7 @@ class PretrainConfig:
     # (LM-O duck: median opacity of CAD-hit rays 0.90 -> 0.99)
     sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(n_shell=8, n_front=8, shell_eps=0.08))
     field: FieldConfig = field(default_factory=FieldConfig)
-    bf16: bool = False
+    bf16: bool | None = None  # bf16 autocast; None: where it runs natively (rays.bf16_fast)
     device: str = "cpu"
     seed: int = 0
     progress: bool = True
@@ -88,7 +88,7 @@ class TextureConfig:
     d_lr: float = 1e-4
     vgg19_weights: str | None = None
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
-    bf16: bool = False
+    bf16: bool | None = None  # bf16 autocast; None: where it runs natively (rays.bf16_fast)
     device: str = "cpu"
     seed: int = 0
     ckpt_every: int = 250
@@ -159,6 +159,7 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
     ``pool`` replaces the ray-cast views, e.g. by
     :func:`texpose.texture.data.synthetic_views_from_bop` on a Blender-rendered scene.
     """
+    cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, cfg.device))  # the run info records what ran
     dev = torch.device(cfg.device)
     out = Path(out_dir) if out_dir is not None else None
     ckpt = out / "pretrain.pt" if out is not None else None
@@ -260,7 +261,7 @@ class TextureTrainer:
 
     def __init__(self, pretrained: TextureField, dataset: TextureDataset, cfg: TextureConfig,
                  out_dir: str | Path | None = None):
-        self.cfg = cfg
+        self.cfg = cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, cfg.device))  # the run info records what ran
         self.ds = dataset
         self.dev = torch.device(cfg.device)
         self.out = Path(out_dir) if out_dir is not None else None
