@@ -15,7 +15,11 @@ def parse_id_list(text: str | None) -> list[int] | None:
     if text is None:
         return None
     p = Path(text)
-    if p.is_file():
+    try:
+        is_file = p.is_file()
+    except OSError:  # a long id list is no valid file name (ENAMETOOLONG)
+        is_file = False
+    if is_file:
         text = p.read_text()
     try:
         return [int(x) for x in text.replace(",", " ").split()]
