@@ -75,7 +75,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 for _ in range(args.iters):
                     tr.step()
-                _sync(args.device)
+                sync_device(args.device)
                 train_rate[name].append(args.iters * tr.cfg.batch_size / (time.perf_counter() - t0))
                 tr.model.eval()
                 with torch.inference_mode():
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     for _ in range(args.iters):
                         tr.model(x)
-                    _sync(args.device)
+                    sync_device(args.device)
                 infer_rate[name].append(args.iters * len(x) / (time.perf_counter() - t0))
     print(f"PoseNet {args.input_size} px, patch-PnP head, batch 32, {threads} threads, {args.device}, "
           f"median of {args.rounds} rounds of {args.iters} iterations")
@@ -97,7 +97,8 @@ def main(argv=None) -> int:
     return 0
 
 
-def _sync(device: str) -> None:
+def sync_device(device: str) -> None:
+    """Wait for queued CUDA work, so that timings include it."""
     import torch
 
     if device.startswith("cuda"):

@@ -50,6 +50,8 @@ def main(argv=None) -> int:
     from texpose.texture.rays import bf16_fast
     from texpose.texture.trainer import PretrainConfig, TextureConfig, TextureTrainer, pretrain_geometry
 
+    from pose_throughput import sync_device as _sync  # benchmarks/ is this script's folder
+
     threads = set_threads(args.threads)
     scene = BopDataset(args.dataset).scene(args.scene_id, "test")
     poses, _ = read_initial_poses(str(scene.path / "scene_gt.json"), args.obj_id, args.scene_id)
@@ -93,13 +95,6 @@ def main(argv=None) -> int:
         p, t = statistics.median(t_pre[k]), statistics.median(t_tex[k])
         print(f"| {k} | {p:.3f} | {bp / p:.2f} | {t:.3f} | {bt / t:.2f} |")
     return 0
-
-
-def _sync(device: str) -> None:
-    import torch
-
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
 
 
 if __name__ == "__main__":
