@@ -60,7 +60,7 @@ def cast(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, height: in
 def bf16_fast(device: torch.device | str) -> bool:
     """Whether bf16 matmuls run natively here: a CUDA GPU with bf16, or a CPU with AVX512-BF16
     or AMX. Elsewhere oneDNN emulates them, and autocast is slower than fp32 (an AVX512 Xeon
-    without either: 2x slower per geometry-pretraining step)."""
+    without either: 2.6x slower per texture-learner step, benchmarks/texture_throughput.py)."""
     dev = torch.device(device)
     if dev.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
