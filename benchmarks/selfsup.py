@@ -19,7 +19,9 @@ done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) wi
 LM-O numbers (FACTS.md), the gain of (b) over (a), the median rotation error and depth ratio
 z_pred / z_gt, and the wall time of each stage; writes
 OUT/summary.json (later calls with the same settings add their objects and methods to it) and
-OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)).
+OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)). With the loop's ``depth_calibration``
+(default), (a) and every method also appear with their label-free depth factor ("+ depth cal",
+summary keys syn_cal, texpose_cal, ...), and a second gain column gives (b) + cal - (a).
 
 Presets: ``tiny`` (a smoke test: minutes per object), ``cpu`` (the config defaults: about an hour
 per object and method on 2 cores), ``gpu`` (the larger settings of texpose/pipeline/config.py).
@@ -58,6 +60,12 @@ PRESETS = {
             "render_denoise": "oidn", "finetune_minutes": 45.0},
 }
 METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}
+CAL = "_cal"  # suffix: the same model with its label-free depth factor (config depth_calibration)
+
+
+def _label(method: str, syn: str = "(a) syn-only") -> str:
+    base = method.removesuffix(CAL)
+    return ({"syn": syn} | METHODS)[base] + (" + depth cal" if method.endswith(CAL) else "")
 
 
 def split_images(ds, scene_id: int, obj_id: int, min_visib: float = 0.1, max_images: int | None = None):
@@ -141,12 +149,19 @@ def main(argv=None) -> int:
             rec["methods"][m] = {"metrics": s["metrics"]["selfsup"]["per_object"][str(oid)],
                                  "curve": _stage_result(out, "eval/selfsup")["curves"].get(str(oid)),
                                  "wall_s_this_call": wall}
+            cal = s["metrics"].get("calibrated")
+            for key, ev, meth in (("syn", "eval/syn", "syn"), ("selfsup", "eval/selfsup", m)) if cal else ():
+                if key == "syn" and m != "texpose":
+                    continue
+                factor = cal["calibration"][key]["objects"].get(str(oid), {}).get("scale")
+                rec["methods"][meth + CAL] = {"metrics": cal[key]["per_object"][str(oid)], "depth_factor": factor,
+                                              "curve": _stage_result(out, ev)["calibrated"]["curves"].get(str(oid))}
             if "per_loop" in s["metrics"]:  # --set loops=K: every loop's model on the test images
                 rec["methods"][m]["per_loop"] = [{"loop": r["loop"], "metrics": r["per_object"][str(oid)]}
                                                  for r in s["metrics"]["per_loop"]]
             rec["timings"][m] = {k: v["wall_s"] for k, v in s["timings"].items()}
             rec.setdefault("training", {})[m] = train_stats(out)
-        curves = {({"syn": "(a) synthetic-only"} | METHODS)[k]: (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
+        curves = {_label(k, "(a) synthetic-only"): (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
                   for k, v in rec["methods"].items() if v.get("curve")}
         if curves:
             plot_recall_curves(curves, root / f"recall_obj_{oid:02d}.png")
@@ -182,15 +197,27 @@ def _metric(rec: dict, method: str, metric: str) -> float | None:
     return rec["methods"].get(method, {}).get("metrics", {}).get(metric)
 
 
+def _gain_cells(vals: dict, cal: bool) -> str:
+    """'gain (b)-(a) |' [+ 'gain (b)+cal-(a) |'] table cells; '-' where a value is missing."""
+    out = ""
+    for b in ["texpose"] + (["texpose" + CAL] if cal else []):
+        g = (vals[b] - vals["syn"]) if None not in (vals.get(b), vals.get("syn")) else None
+        out += f" {_pct(g) if g is not None else '-'} |"
+    return out
+
+
 def markdown(summary: dict, methods: list[str]) -> str:
     cols = ["syn"] + methods
-    head = {"syn": "(a) syn-only"} | {m: METHODS[m] for m in methods}
+    cols += [c + CAL for c in cols if any(c + CAL in rec["methods"] for rec in summary["objects"].values())]
+    head = {c: _label(c) for c in cols}
     lines = [f"Preset `{summary['preset']}`, {summary['threads']} thread(s) per process; LM-O scene 2, "
              f"half of the images showing each object for (unlabelled) training, the other half for test.", ""]
     for metric, title in (("add_s_recall", "ADD(-S) recall @0.1d, %"), ("proj2d_recall", "proj-2D recall @5px, %"),
                           ("cm5deg5_recall", "5cm5deg recall, %")):
         paper = metric == "add_s_recall"
-        hdr = "| object | train/test | " + " | ".join(head[c] for c in cols) + " | gain (b)-(a) |"
+        cal = "texpose" + CAL in cols
+        hdr = "| object | train/test | " + " | ".join(head[c] for c in cols) + " | gain (b)-(a) |" \
+            + (" gain (b) + cal - (a) |" if cal else "")
         if paper:
             hdr += " paper syn | paper TexPose | paper gain |"
         lines += [f"**{title}**", "", hdr, "|" + "---|" * (hdr.count("|") - 1)]
@@ -201,16 +228,14 @@ def markdown(summary: dict, methods: list[str]) -> str:
             for c in cols:
                 if vals[c] is not None:
                     means[c].append(vals[c])
-            gain = (vals["texpose"] - vals["syn"]) if None not in (vals.get("texpose"), vals["syn"]) else None
             row = (f"| {oid} {NAMES.get(oid, '')} | {rec['train_images']}/{rec['test_images']} | "
-                   + " | ".join(_pct(vals[c]) for c in cols) + f" | {_pct(gain) if gain is not None else '-'} |")
+                   + " | ".join(_pct(vals[c]) for c in cols) + " |" + _gain_cells(vals, cal))
             if paper:
                 p = PAPER.get(oid)
                 row += (f" {p[0]:.1f} | {p[1]:.1f} | {p[1] - p[0]:+.1f} |" if p else " - | - | - |")
             lines.append(row)
         mv = {c: (float(np.mean(v)) if v else None) for c, v in means.items()}
-        g = (mv["texpose"] - mv["syn"]) if None not in (mv.get("texpose"), mv["syn"]) else None
-        row = "| mean | | " + " | ".join(_pct(mv[c]) for c in cols) + f" | {_pct(g) if g is not None else '-'} |"
+        row = "| mean | | " + " | ".join(_pct(mv[c]) for c in cols) + " |" + _gain_cells(mv, cal)
         if paper:
             row += f" {PAPER_MEAN[0]:.1f} (8 obj) | {PAPER_MEAN[1]:.1f} | +{PAPER_MEAN[1] - PAPER_MEAN[0]:.1f} |"
         lines += [row, ""]

@@ -1,12 +1,14 @@
 """Several runs of benchmarks/selfsup.py (seeds, reruns) in one table: how large is the gain, and how sure?
 
     python benchmarks/selfsup_runs.py runs/s11/duck_s1 runs/s11/ape_s1 runs/bench_selfsup [--metric add_s_recall]
+                                      [--calibrated]
 
 Each argument is a summary.json or a folder holding one (OUT or OUT/PRESET). Per object, one
 column per run: (a) synthetic-only -> (b) TexPose and the gain (b) - (a); then the mean gain
 per object and over every (object, run) pair, with its standard error and its range. Runs of
 one object differ by seed and by the machine's speed (pretraining and fine-tuning are
 time-boxed), so one run per object says little when the spread is as large as the gain.
+``--calibrated``: (b) with its label-free depth factor (config depth_calibration), against (a) as it is.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from selfsup import NAMES, _metric  # noqa: E402  (the benchmark's object names and metric lookup)
+from selfsup import CAL, NAMES, _metric  # noqa: E402  (the benchmark's object names and metric lookup)
 
 
 def find_summary(arg: str) -> Path:
@@ -50,22 +52,23 @@ def load_runs(args: list[str]) -> list[tuple[str, dict]]:
     return runs
 
 
-def gains(runs: list[tuple[str, dict]], metric: str = "add_s_recall") -> dict[int, list[dict]]:
+def gains(runs: list[tuple[str, dict]], metric: str = "add_s_recall", b_method: str = "texpose") -> dict[int, list[dict]]:
     """{obj_id: [{"run", "a", "b", "pretrain_its"}, ...]} over the runs that have both (a) and (b)
-    of the object; pretrain_its is None in summaries written before it was recorded."""
+    (``b_method``: texpose, or texpose_cal for the calibrated one) of the object; pretrain_its is
+    None in summaries written before it was recorded."""
     out: dict[int, list] = {}
     for label, s in runs:
         for oid, rec in s["objects"].items():
-            a, b = _metric(rec, "syn", metric), _metric(rec, "texpose", metric)
+            a, b = _metric(rec, "syn", metric), _metric(rec, b_method, metric)
             its = rec.get("training", {}).get("texpose", {}).get("pretrain", {}).get("iterations")
             if a is not None and b is not None:
                 out.setdefault(int(oid), []).append({"run": label, "a": float(a), "b": float(b), "pretrain_its": its})
     return dict(sorted(out.items()))
 
 
-def markdown(per_obj: dict[int, list[dict]], metric: str = "add_s_recall") -> str:
+def markdown(per_obj: dict[int, list[dict]], metric: str = "add_s_recall", b_label: str = "(b) TexPose") -> str:
     """Per object: every run's (a) -> (b) and the mean gain; then the pooled mean gain ± its standard error."""
-    lines = [f"**{metric}, %: (a) synthetic-only -> (b) TexPose, per run**", "",
+    lines = [f"**{metric}, %: (a) synthetic-only -> {b_label}, per run**", "",
              "| object | runs | (a) -> (b) per run | gain per run | pretraining its. | mean (a) | mean (b) | mean gain |",
              "|---|---|---|---|---|---|---|---|"]
     pooled, obj_means = [], []
@@ -92,11 +95,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="summary.json files or benchmark OUT folders")
     ap.add_argument("--metric", default="add_s_recall", choices=["add_s_recall", "proj2d_recall", "cm5deg5_recall"])
+    ap.add_argument("--calibrated", action="store_true", help="(b) with its label-free depth factor")
     args = ap.parse_args(argv)
-    per_obj = gains(load_runs(args.runs), args.metric)
+    b = "texpose" + (CAL if args.calibrated else "")
+    per_obj = gains(load_runs(args.runs), args.metric, b)
     if not per_obj:
-        raise SystemExit("no object has both (a) and (b) in these runs")
-    print(markdown(per_obj, args.metric))
+        raise SystemExit(f"no object has both (a) and {b} in these runs")
+    print(markdown(per_obj, args.metric, "(b) TexPose" + (" + depth calibration" if args.calibrated else "")))
     return 0
 
 

@@ -71,7 +71,21 @@ def test_dataset_mode_errors(lmo_root, tmp_path):
              "--out", str(tmp_path / "d"))
     assert p.returncode == 1 and "every mask of object 9 is empty" in p.stderr, p.stderr
     p = _run("--help")
-    assert p.returncode == 0 and "--poses" in p.stdout and "--resolution" in p.stdout
+    assert p.returncode == 0 and "--poses" in p.stdout and "--resolution" in p.stdout and "--bf16" in p.stdout
+    p = _run("--bf16", "fast")
+    assert p.returncode == 2 and "--bf16: invalid choice: 'fast'" in p.stderr, p.stderr
+
+
+def test_bf16_flag_maps_to_the_configs_auto_on_off():
+    import importlib.util
+
+    from texpose.texture.cli import BF16_CHOICES
+
+    spec = importlib.util.spec_from_file_location("bake_texture_script", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_args([]).bf16 == "auto" and BF16_CHOICES["auto"] is None
+    assert [BF16_CHOICES[mod.parse_args(["--bf16", v]).bf16] for v in ("on", "off")] == [True, False]
 
 
 def test_dataset_mode_lmo_tiny(lmo_root, lmo_scene, tmp_path):

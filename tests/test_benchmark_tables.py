@@ -5,6 +5,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -101,3 +102,65 @@ def test_train_stats_and_table(bench, tmp_path):
     lines = bench.markdown(summary, ["texpose"]).splitlines()
     assert "| 1 | texpose | pretrain | 1518 | 60 |" in lines
     assert "| 1 | texpose | loop1/finetune | 900 | 60 |" in lines
+
+
+def test_calibrated_columns_and_pooled_calibrated_gain(bench, tmp_path, capsys):
+    """With depth_calibration the summary holds syn_cal / texpose_cal: extra columns, a second gain
+    ((b) + cal against (a) as it is), and selfsup_runs.py --calibrated pools that gain."""
+    methods = {"syn": {"metrics": _m(0.10, 20.0, 1.04)}, "texpose": {"metrics": _m(0.20, 15.0, 1.03)},
+               "syn_cal": {"metrics": _m(0.08, 20.0, 1.01)}, "texpose_cal": {"metrics": _m(0.26, 15.0, 1.00)}}
+    summary = {"preset": "cpu", "threads": 2, "seed": 1,
+               "objects": {9: {"train_images": 62, "test_images": 61, "timings": {}, "methods": methods}}}
+    lines = bench.markdown(summary, ["texpose"]).splitlines()
+    hdr = next(ln for ln in lines if ln.startswith("| object | train/test |"))
+    assert "| (a) syn-only | (b) TexPose | (a) syn-only + depth cal | (b) TexPose + depth cal | gain (b)-(a) | " \
+           "gain (b) + cal - (a) | paper syn |" in hdr
+    duck = next(ln for ln in lines if ln.startswith("| 9 duck | 62/61 |"))
+    assert "| 10.0 | 20.0 | 8.0 | 26.0 | 10.0 | 16.0 | 15.0 | 55.5 | +40.5 |" in duck
+    runs = _load("selfsup_runs")
+    (tmp_path / "r" / "cpu").mkdir(parents=True)
+    (tmp_path / "r" / "cpu" / "summary.json").write_text(json.dumps(summary))
+    assert runs.main([str(tmp_path / "r"), "--calibrated"]) == 0
+    out = capsys.readouterr().out
+    assert "(a) synthetic-only -> (b) TexPose + depth calibration" in out and "| 9 duck | 1 | 10.0 -> 26.0 | +16.0 |" in out
+    assert runs.main([str(tmp_path / "r")]) == 0
+    assert "| 9 duck | 1 | 10.0 -> 20.0 | +10.0 |" in capsys.readouterr().out
+
+
+def test_error_sources_tells_a_depth_error_from_a_rotation_error(tmp_path, capsys):
+    """benchmarks/error_sources.py on a hand-made run: (a) the GT poses 5 % too far, (b) the GT poses
+    turned by 30 deg. GT depth fixes (a) only, GT rotation (b) only, GT translation (a) only."""
+    from scipy.spatial.transform import Rotation
+
+    from texpose.data.bop import BopDataset
+    from texpose.data.results import PoseEstimate, write_results
+
+    lmo = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "lmo"
+    scene = BopDataset(lmo).scene(2, "test")
+    ims = [39, 41, 58, 61]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run_info_selfsup.json").write_text(json.dumps({"config": {
+        "dataset": str(lmo), "scene_id": 2, "obj_ids": [9], "test_images": ims, "split": "test"}}))
+    far, turned = [], []
+    for im in ims:
+        T = next(g for g in scene.gt[im] if g.obj_id == 9).T_m2c
+        Tf, Tr = T.copy(), T.copy()
+        Tf[:3, 3] *= 1.05
+        Tr[:3, :3] = Rotation.from_euler("x", 30, degrees=True).as_matrix() @ T[:3, :3]
+        far.append(PoseEstimate(2, im, 9, 1.0, Tf))
+        turned.append(PoseEstimate(2, im, 9, 1.0, Tr))
+    write_results(run / "results_syn.csv", far)
+    write_results(run / "results_selfsup.csv", turned)
+    src = _load("error_sources")
+    rows = {r["method"]: r for r in src.run_rows(run)}
+    assert set(rows) == {"(a)", "(b)"}
+    a, b = rows["(a)"], rows["(b)"]
+    assert (a["as is"], a["GT rotation"], a["GT depth"], a["GT translation"]) == (0.0, 0.0, 1.0, 1.0)
+    assert (b["as is"], b["GT rotation"], b["GT depth"], b["GT translation"]) == (0.0, 1.0, 0.0, 0.0)
+    assert a["median |log z ratio|"] == pytest.approx(np.log(1.05)) and b["median |log z ratio|"] < 1e-9
+    assert src.main([str(tmp_path), "--plot", str(tmp_path / "bars.png")]) == 0
+    assert "| mean of 1 | | (a) | 0.0 | 0.0 | 100.0 | 100.0 | 4.9 % |" in capsys.readouterr().out
+    assert (tmp_path / "bars.png").stat().st_size > 1000
+    with pytest.raises(SystemExit, match="no selfsup run"):
+        src.find_runs(str(tmp_path / "nothing"))

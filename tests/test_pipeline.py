@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from texpose.data.results import read_results
 from texpose.pipeline import ConfigError, config_from_dict, load_config
 from texpose.pipeline.stages import StageRunner
 
@@ -21,7 +22,8 @@ TINY = {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60,
         "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
         "pretrain_renders": 4, "render_size": 64, "render_samples": 2, "finetune_minutes": None,
         "finetune_iterations": 20,
-        "overlay_frames": 2, "pseudo_evals": 40, "threads": 1, "progress": False}
+        "overlay_frames": 2, "pseudo_evals": 40, "threads": 1, "progress": False,
+        "depth_calibration_min_images": 2}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
 
 
@@ -200,6 +202,20 @@ def _check_outputs(out: Path, n_test_instances: int):
         rows = list(csv.reader((out / name).open()))
         assert rows[0] == ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
         assert all(len(r) == 7 and int(r[0]) == 2 and int(r[1]) in TEST and int(r[2]) == 9 for r in rows[1:])
+    # the label-free depth calibration (default): each model with its factor, fitted on the train images
+    cal = m["calibrated"]
+    for tag in ("syn", "selfsup"):
+        factor = cal["calibration"][tag]["objects"]["9"]
+        assert 0.5 < factor["scale"] < 2.0 and factor["n"] == len(TRAIN)
+        raw, scaled = m[tag]["per_object"]["9"], cal[tag]["per_object"]["9"]
+        # moved along the rays only: the rotation and the projected centre are the same
+        assert scaled["median_re_deg"] == raw["median_re_deg"]
+        assert scaled["median_z_ratio"] == pytest.approx(raw["median_z_ratio"] * factor["scale"], rel=1e-6)
+        a, b = read_results(out / f"results_{tag}.csv"), read_results(out / f"results_{tag}_calibrated.csv")
+        assert [e.im_id for e in a] == [e.im_id for e in b]
+        np.testing.assert_allclose([e.T_m2c[:3, 3] * factor["scale"] for e in a], [e.T_m2c[:3, 3] for e in b])
+    assert cal["gain"]["mean"]["add_s_recall"] == pytest.approx(
+        cal["selfsup"]["mean"]["add_s_recall"] - m["syn"]["mean"]["add_s_recall"])
     assert (out / "recall_add_s.png").stat().st_size > 1000
     assert (out / "overlays" / "grid_before_after.png").is_file()
     t = json.loads((out / "timings.json").read_text())

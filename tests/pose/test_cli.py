@@ -6,6 +6,7 @@ import numpy as np
 from texpose.cli import main
 from texpose.data.io import read_mask
 from texpose.data.results import read_results
+from texpose.pose.calibrate import DepthCalibration
 from texpose.pose.train import load_checkpoint
 
 
@@ -70,6 +71,19 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     head = read_results(tmp_path / "head" / "results.csv")
     assert len(head) == 2  # the head always answers
     assert all(np.isfinite(e.T_m2c).all() and e.T_m2c[2, 3] > 0 for e in head)
+    # a depth calibration (as eval/selfsup/calibration.json) scales the translations, nothing else
+    DepthCalibration({1: 1.1}, {1: 40}, {1: (1.0, 1.2)}).save(tmp_path / "calibration.json")
+    assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+                 "--images", "0,1", "--pose", "head", "--out", str(tmp_path / "cal"), "--threads", "1", "--quiet",
+                 "--depth-calibration", str(tmp_path / "calibration.json")]) == 0
+    cal = read_results(tmp_path / "cal" / "results.csv")
+    np.testing.assert_allclose([e.T_m2c[:3, 3] for e in cal], [1.1 * e.T_m2c[:3, 3] for e in head], rtol=1e-6)
+    np.testing.assert_allclose([e.T_m2c[:3, :3] for e in cal], [e.T_m2c[:3, :3] for e in head], atol=1e-6)
+    (tmp_path / "bad_cal.json").write_text('{"objects": {"1": {"scale": 0.1}}}')
+    capsys.readouterr()
+    assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
+                 "--out", str(tmp_path / "y"), "--quiet", "--depth-calibration", str(tmp_path / "bad_cal.json")]) == 1
+    assert "bad_cal.json: depth factors" in capsys.readouterr().err
     # a PnP-only model cannot serve the head modes: clear error
     plain = tmp_path / "plain"
     assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",

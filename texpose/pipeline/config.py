@@ -120,7 +120,9 @@ class SelfSupConfig:
     # pseudo scheme: render-and-compare refinement of the predicted poses
     pseudo_evals: int = 150              # silhouette renders per instance
     pseudo_scale: float = 0.5            # image scale of the silhouette comparison
-    # (6) report
+    # (6) evaluation and report
+    depth_calibration: bool = True       # also report each model with its label-free depth factor (pose/calibrate.py)
+    depth_calibration_min_images: int = 20  # fewer train images with a pose: factor 1 (median SE ~7.5 % / sqrt(n))
     overlay_frames: int = 4
     progress: bool = True
 
@@ -163,6 +165,8 @@ class SelfSupConfig:
         lo, hi = self.render_emission
         if not 0.0 <= lo <= hi <= 1.0:
             errs.append(f"render_emission: need 0 <= lo <= hi <= 1, got {list(self.render_emission)}")
+        if self.depth_calibration_min_images < 1:
+            errs.append(f"depth_calibration_min_images: must be >= 1, got {self.depth_calibration_min_images}")
         if self.renders < 1 and self.scheme != "pseudo":
             errs.append(f"renders: must be >= 1, got {self.renders}")
         if errs:

@@ -10,7 +10,10 @@ OUT/
   loopK/texture/obj_KKKKKK/  (3) texture learned from the labels and baked (textured BOP PLY, OBJ, GLB)
   loopK/render/obj_KKKKKK/   (4) N' Blender views of the baked model, poses matched to the labels (exact labels)
   loopK/finetune/            (5) f_theta fine-tuned on them (pseudo: on the real crops with pseudo labels)
-  eval/syn, eval/selfsup/    (6) predictions on the test images before (1) and after (5), evaluated
+  eval/syn, eval/selfsup/    (6) predictions on the test images before (1) and after (5), evaluated; with
+                                 depth_calibration also each model's label-free depth factor, fitted on
+                                 its predictions on the train images (calibration.json), and the test
+                                 estimates scaled by it (metrics "calibrated", results_*_calibrated.csv)
   report/                    metrics.json, results_*.csv, recall curves and overlays, copied to OUT/
   timings.json               wall time per stage
 
@@ -122,22 +125,16 @@ def _write_labels(d: Path, sid: int, per_obj: dict[int, list[tuple[int, np.ndarr
 def stage_predict_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
     """Predicted poses and masks on the train images: boxes from the GT amodal boxes with the
     fixed jitter (as every benchmark method gets), nothing else of the labels is read."""
-    from ..pose.predict import predict_dataset
+    from ..pose.predict import estimates_with_boxes, predict_dataset
 
     pred = d / "pred"
     path = predict_dataset(checkpoint, ds, [cfg.scene_id], pred, cfg.split, None, list(cfg.train_images),
                            list(cfg.obj_ids), cfg.box_seed, cfg.device, cfg.pose_mode, progress=cfg.progress)
-    ests = read_results(path)
-    index = read_json(pred / f"{cfg.scene_id:06d}" / "mask_visib_index.json")["masks"]
-    found = [r for r in index if r["pose_found"]]
-    if len(found) != len(ests):
-        raise DataError(f"{path}: {len(ests)} estimates but {len(found)} masks with a pose in the index")
     best: dict[tuple[int, int], tuple] = {}
-    for r, e in zip(found, ests):
+    for e, _, mask_file in estimates_with_boxes(path, pred / f"{cfg.scene_id:06d}" / "mask_visib_index.json"):
         key = (e.im_id, e.obj_id)
         if key not in best or e.score > best[key][2]:
-            m = read_mask(pred / f"{cfg.scene_id:06d}" / r["file"])
-            best[key] = (e.im_id, e.T_m2c, e.score, m)
+            best[key] = (e.im_id, e.T_m2c, e.score, read_mask(mask_file))
     per_obj = {oid: [v for (im, o), v in sorted(best.items()) if o == oid] for oid in cfg.obj_ids}
     res = _write_labels(d, cfg.scene_id, per_obj, "predicted by f_theta (no labels read)")
     res["results"] = str(path)
@@ -329,16 +326,40 @@ def stage_finetune_pseudo(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, p
 
 # ---------------------------------------------------------------- (6) evaluation and report
 def stage_eval(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
-    from ..eval.evaluate import EvalConfig, evaluate
-    from ..pose.predict import predict_dataset
+    """Predict on the test images and evaluate; with ``depth_calibration`` also fit the model's
+    depth factor on the (unlabelled) train images and evaluate the test estimates scaled by it."""
+    from ..eval.evaluate import EvalConfig, evaluate, load_eval_points
+    from ..pose.calibrate import fit_depth_calibration
+    from ..pose.predict import estimates_with_boxes, predict_dataset
 
-    path = predict_dataset(checkpoint, ds, [cfg.scene_id], d / "pred", cfg.split, None, list(cfg.test_images),
-                           list(cfg.obj_ids), cfg.box_seed, cfg.device, cfg.pose_mode, progress=cfg.progress)
-    rep = evaluate(ds, read_results(path), EvalConfig(split=cfg.split, scene_ids=[cfg.scene_id],
-                                                      im_ids=list(cfg.test_images), obj_ids=list(cfg.obj_ids)))
-    write_json(d / "metrics.json", rep.to_json())
-    curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
-    return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
+    def predict(ims: list[int], pred: Path) -> Path:
+        return predict_dataset(checkpoint, ds, [cfg.scene_id], pred, cfg.split, None, ims, list(cfg.obj_ids),
+                               cfg.box_seed, cfg.device, cfg.pose_mode, progress=cfg.progress)
+
+    def scored(ests: list[PoseEstimate], path: Path) -> dict:
+        rep = evaluate(ds, ests, EvalConfig(split=cfg.split, scene_ids=[cfg.scene_id],
+                                            im_ids=list(cfg.test_images), obj_ids=list(cfg.obj_ids)))
+        curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
+        return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
+
+    path = predict(list(cfg.test_images), d / "pred")
+    ests = read_results(path)
+    res = scored(ests, path)
+    write_json(d / "metrics.json", res["metrics"])
+    if cfg.depth_calibration:
+        tr = predict(list(cfg.train_images), d / "calib_pred")  # no labels read: boxes and images only
+        pairs = [(e, box) for e, box, _ in
+                 estimates_with_boxes(tr, d / "calib_pred" / f"{cfg.scene_id:06d}" / "mask_visib_index.json")]
+        scene = ds.scene(cfg.scene_id, cfg.split)
+        cal = fit_depth_calibration(pairs, {oid: load_eval_points(ds, oid) for oid in cfg.obj_ids},
+                                    {im: scene.camera(im).cam_K for im in cfg.train_images},
+                                    cfg.depth_calibration_min_images)
+        cal.save(d / "calibration.json")
+        fixed, cal_path = cal.apply(ests), d / "pred" / "results_calibrated.csv"
+        write_results(cal_path, fixed)
+        res["calibrated"] = {**scored(fixed, cal_path), "calibration": cal.to_json()}
+        write_json(d / "metrics_calibrated.json", res["calibrated"]["metrics"])
+    return res
 
 
 def _gain(a: dict, b: dict) -> dict:
@@ -382,6 +403,16 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
                  "mean": _gain(m0["mean"], m1["mean"])},
         **extra,
     }
+    if "calibrated" in ev0 and "calibrated" in ev1:  # each model with its label-free depth factor
+        c0, c1 = ev0["calibrated"], ev1["calibrated"]
+        metrics["calibrated"] = {
+            "syn": c0["metrics"], "selfsup": c1["metrics"],
+            "gain": {"per_object": {k: _gain(m0["per_object"][k], v) for k, v in c1["metrics"]["per_object"].items()
+                                    if k in m0["per_object"]},
+                     "mean": _gain(m0["mean"], c1["metrics"]["mean"])},  # against (a) as it is
+            "calibration": {"syn": c0["calibration"], "selfsup": c1["calibration"]}}
+        shutil.copyfile(c0["results"], d / "results_syn_calibrated.csv")
+        shutil.copyfile(c1["results"], d / "results_selfsup_calibrated.csv")
     if loop_evs:
         metrics["per_loop"] = [{"loop": L, "mean": ev["metrics"]["mean"], "per_object": ev["metrics"]["per_object"]}
                                for L, ev in enumerate(loop_evs, 1)]
@@ -392,6 +423,8 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     for k in m1["per_object"]:
         runs = [("syn", ev0), (name, ev1)] if not loop_evs else \
             [("syn", ev0)] + [(f"{name} loop {L}", ev) for L, ev in enumerate(loop_evs, 1)]
+        if "calibrated" in metrics:
+            runs.append((f"{name} + depth calibration", ev1["calibrated"]))
         for tag, ev in runs:
             if k in ev["curves"]:
                 th, r = ev["curves"][k]
@@ -426,7 +459,8 @@ def stage_report(cfg: SelfSupConfig, ds: BopDataset, ev0: dict, ev1: dict, extra
     if tiles:
         write_image(d / "overlays" / "grid_before_after.png", tile(tiles, cols=2))
     # the top-level outputs
-    for f in ("metrics.json", "results_syn.csv", "results_selfsup.csv", "recall_add_s.png"):
+    for f in ("metrics.json", "results_syn.csv", "results_selfsup.csv", "results_syn_calibrated.csv",
+              "results_selfsup_calibrated.csv", "recall_add_s.png"):
         if (d / f).is_file():
             shutil.copyfile(d / f, out / f)
     if (d / "overlays").is_dir():
@@ -543,7 +577,9 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
     from ..eval.evaluate import METRICS_VERSION
 
     ev_key = {**base, "test_images": sorted(cfg.test_images), "box_seed": cfg.box_seed, "pose_mode": cfg.pose_mode,
-              "metrics": METRICS_VERSION}
+              "metrics": METRICS_VERSION,
+              "depth_calibration": [sorted(cfg.train_images), cfg.depth_calibration_min_images]
+              if cfg.depth_calibration else None}
     ev0, h0 = run("eval/syn", {**ev_key, "model": h_pre}, lambda d: stage_eval(cfg, ds, pre["checkpoint"], d))
     ev1, h1 = run("eval/selfsup", {**ev_key, "model": h_ck}, lambda d, ck=ck: stage_eval(cfg, ds, ck, d))
     extra = {"loops_detail": loops, "checkpoints": {"syn": pre["checkpoint"], "selfsup": ck}}

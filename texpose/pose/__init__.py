@@ -10,8 +10,8 @@ short budgets, and an end-to-end head wrecked the maps early.
 
 Modules: config (typed configs), crops (crop geometry, exact labels, symmetries),
 synth (ray-cast training crops), bop_source (crops of BOP datasets with GT), bank
-(in-memory crop arrays), augment, model, pnp, train, predict, run (high-level
-training from datasets), cli (`texpose train-pose`, `texpose predict`).
+(in-memory crop arrays), augment, model, pnp, train, predict, calibrate (label-free
+depth factor from boxes on unlabelled images), run (high-level training from datasets), cli (`texpose train-pose`, `texpose predict`).
 Imports are lazy so that `texpose --help` does not load torch.
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ _EXPORTS = {
     "gt_detections": "predict", "read_mask_index": "predict", "Detection": "predict",
     "SynthConfig": "synth", "synth_crops": "synth", "bop_crops": "bop_source", "CropBank": "bank",
     "ObjectModel": "objects", "pose_from_maps": "pnp", "PnPConfig": "pnp", "train_pose": "run",
+    "DepthCalibration": "calibrate", "fit_depth_calibration": "calibrate", "estimates_with_boxes": "predict",
 }
 
 __all__ = sorted(_EXPORTS)

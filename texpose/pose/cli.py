@@ -64,6 +64,9 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                    help="pose from RANSAC-PnP on the maps (default), the Patch-PnP head, or R from PnP + t from head")
     p.add_argument("--out", required=True, help="output folder: results.csv, SCENE/mask_visib/, index JSON")
     p.add_argument("--results-name", default="results.csv")
+    p.add_argument("--depth-calibration", metavar="JSON",
+                   help="calibration.json of a selfsup evaluation (eval/selfsup/): scale each object's translation "
+                        "by its label-free depth factor")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int)
     p.add_argument("--quiet", action="store_true")
@@ -103,14 +106,16 @@ def run_train_pose(args) -> int:
 
 def run_predict(args) -> int:
     from ..runinfo import set_threads, write_run_info
+    from .calibrate import DepthCalibration
     from .predict import predict_dataset, read_detections
 
     set_threads(args.threads)
     ds = BopDataset(args.dataset)
     dets = read_detections(args.detections) if args.detections else None
+    cal = DepthCalibration.load(args.depth_calibration) if args.depth_calibration else None
     path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, _ids(args.images),
                            _ids(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
-                           progress=not args.quiet)
+                           progress=not args.quiet, calibration=cal)
     write_run_info(args.out, "predict", vars(args) | {"func": None}, args.box_seed)
     print(f"wrote {path}")
     return 0

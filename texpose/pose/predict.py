@@ -14,6 +14,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -21,11 +22,14 @@ from tqdm import tqdm
 
 from ..data.bop import BopDataset, BopScene
 from ..data.io import DataError, read_json, write_image, write_json
-from ..data.results import PoseEstimate, write_results
+from ..data.results import PoseEstimate, read_results, write_results
 from .crops import input_and_output_crops, jitter_bbox, paste_mask
 from .model import decode_site
 from .pnp import PnPConfig, pose_from_maps
 from .train import load_checkpoint, model_from_checkpoint
+
+if TYPE_CHECKING:
+    from .calibrate import DepthCalibration
 
 POSE_MODES = ("pnp", "head", "hybrid")
 
@@ -185,11 +189,36 @@ def read_mask_index(path: str | Path) -> dict[tuple[int, int], list[Path]]:
     return {k: [p for _, p in sorted(v)] for k, v in out.items()}
 
 
+def estimates_with_boxes(results_csv: str | Path, index_json: str | Path) -> list[tuple[PoseEstimate, list[float], Path]]:
+    """One scene's prediction (results CSV + mask_visib_index.json of :func:`predict_scene`) ->
+    (estimate, its detection box [x, y, w, h], its mask file) per estimate. The CSV lists the
+    estimates in the index's order of the masks with a pose."""
+    index_json = Path(index_json)
+    d = read_json(index_json)
+    try:
+        sid = int(d["scene_id"])
+        found = [(r, [float(x) for x in r["bbox"]], index_json.parent / r["file"]) for r in d["masks"]
+                 if r["pose_found"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise DataError(f"{index_json}: bad mask index ({e!r})") from None
+    ests = [e for e in read_results(results_csv) if e.scene_id == sid]
+    if len(found) != len(ests):
+        raise DataError(f"{results_csv}: {len(ests)} estimates of scene {sid} but {len(found)} masks with a "
+                        f"pose in {index_json}")
+    for (r, _, _), e in zip(found, ests):
+        if (int(r["im_id"]), int(r["obj_id"])) != (e.im_id, e.obj_id):
+            raise DataError(f"{results_csv}: estimate of image {e.im_id} object {e.obj_id} where {index_json} "
+                            f"has image {r['im_id']} object {r['obj_id']}")
+    return [(e, box, f) for (_, box, f), e in zip(found, ests)]
+
+
 def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list[int], out_dir: str | Path,
                     split: str = "test", detections: list[Detection] | None = None, im_ids: list[int] | None = None,
                     obj_ids: list[int] | None = None, gt_box_seed: int = 0, device: str = "cpu",
-                    mode: str = "pnp", results_name: str = "results.csv", progress: bool = True) -> Path:
-    """Predict poses and masks for scenes of a BOP dataset; returns the results CSV path."""
+                    mode: str = "pnp", results_name: str = "results.csv", progress: bool = True,
+                    calibration: "DepthCalibration | None" = None) -> Path:
+    """Predict poses and masks for scenes of a BOP dataset; returns the results CSV path.
+    ``calibration``: scale the translations by its per-object depth factors (pose/calibrate.py)."""
     pred = PosePredictor(checkpoint, device, mode)
     obj_ids = obj_ids or sorted(pred.index)
     ests: list[PoseEstimate] = []
@@ -203,5 +232,5 @@ def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list
         e, _ = predict_scene(pred, scene, dets, out_dir, progress)
         ests += e
     path = Path(out_dir) / results_name
-    write_results(path, ests)
+    write_results(path, calibration.apply(ests) if calibration is not None else ests)
     return path
