@@ -105,20 +105,22 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], path: str) -> None:
-    """Mean recall per method (groups: as is, GT rotation, GT depth, GT translation) as bars."""
+def plot(rows: list[dict], path: str, methods: tuple[str, ...] = ("(a)", "(b)")) -> None:
+    """Mean recall per method (groups: as is, GT rotation, GT depth, GT translation) as bars;
+    the calibrated rows only move along the rays, which the GT depth column undoes, so they are left out."""
     from texpose.data.io import atomic_path
     from texpose.eval.plots import _plt
 
     cols = ["as is", "GT rotation", "GT depth", "GT translation"]
-    methods = list(dict.fromkeys(r["method"] for r in rows))
+    methods = [m for m in dict.fromkeys(r["method"] for r in rows) if m in methods]
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.4), dpi=110)
     w = 0.8 / len(methods)
     for i, m in enumerate(methods):
         sel = [r for r in rows if r["method"] == m]
         ax.bar(np.arange(len(cols)) + (i - (len(methods) - 1) / 2) * w,
-               [100 * np.mean([r[c] for r in sel]) for c in cols], w, label=f"{m} ({len(sel)} runs)")
+               [100 * np.mean([r[c] for r in sel]) for c in cols], w,
+               label=f"{ {'(a)': '(a) synthetic-only', '(b)': '(b) TexPose'}.get(m, m)} (mean of {len(sel)})")
     ax.set_xticks(np.arange(len(cols)), ["as is", "GT rotation", "GT depth\n(along own ray)", "GT translation"])
     ax.set_ylabel("ADD(-S) recall @0.1d, %")
     ax.grid(axis="y", alpha=0.3)
