@@ -150,9 +150,8 @@ def main(argv=None) -> int:
                                  "curve": _stage_result(out, "eval/selfsup")["curves"].get(str(oid)),
                                  "wall_s_this_call": wall}
             cal = s["metrics"].get("calibrated")
-            for key, ev, meth in (("syn", "eval/syn", "syn"), ("selfsup", "eval/selfsup", m)) if cal else ():
-                if key == "syn" and m != "texpose":
-                    continue
+            calibrated = ([("syn", "eval/syn", "syn")] if m == "texpose" else []) + [("selfsup", "eval/selfsup", m)]
+            for key, ev, meth in calibrated if cal else ():
                 factor = cal["calibration"][key]["objects"].get(str(oid), {}).get("scale")
                 rec["methods"][meth + CAL] = {"metrics": cal[key]["per_object"][str(oid)], "depth_factor": factor,
                                               "curve": _stage_result(out, ev)["calibrated"]["curves"].get(str(oid))}
