@@ -321,3 +321,36 @@ def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
     # the pseudo-labelled real crops: scene_gt of the pseudo poses, predicted masks
     sd = Path(cfg.out) / "loop1" / "finetune" / "data" / "pseudo" / "000002"
     assert sorted(int(k) for k in json.loads((sd / "scene_gt.json").read_text())) == sorted(TRAIN)
+
+
+@pytest.mark.slow
+def test_pose_modes_benchmark_repredicts_the_runs_own_results(texpose_run, tmp_path, capsys):
+    """benchmarks/pose_modes.py on the tiny run: its hybrid predictions are the run's results (a) and
+    (b), its recall the run's, and "fused" only moves the hybrid along its ray to sqrt(z_hybrid z_pnp)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_pose_modes", REPO / "benchmarks" / "pose_modes.py")
+    pm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pm)
+    _, out, _ = texpose_run
+    rows = pm.run_rows(out, tmp_path)
+    assert {(r["method"], r["mode"]) for r in rows} == {(t, m) for t in ("(a)", "(b)") for m in pm.MODES}
+    m = json.loads((out / "metrics.json").read_text())
+    for tag, name in (("(a)", "syn"), ("(b)", "selfsup")):
+        mine = {r["mode"]: r for r in rows if r["method"] == tag}
+        assert mine["hybrid"]["add_s"] == m[name]["per_object"]["9"]["add_s_recall"]
+        assert all(r["n"] == 4 and 0 <= r["depth_error"] < np.inf for r in mine.values()), mine
+        hyb = read_results(tmp_path / tag / "hybrid" / "results.csv")
+        run_poses = read_results(out / f"results_{name}.csv")
+        np.testing.assert_allclose([e.T_m2c for e in hyb], [e.T_m2c for e in run_poses], atol=1e-6)
+        pnp = {e.im_id: e for e in read_results(tmp_path / tag / "pnp" / "results.csv")}
+        for e in hyb:
+            f = pm.fuse(e, pnp[e.im_id])
+            np.testing.assert_allclose(f.T_m2c[:3, :3], e.T_m2c[:3, :3])
+            np.testing.assert_allclose(f.T_m2c[:2, 3] / f.T_m2c[2, 3], e.T_m2c[:2, 3] / e.T_m2c[2, 3])
+            assert f.T_m2c[2, 3] == pytest.approx(np.sqrt(e.T_m2c[2, 3] * pnp[e.im_id].T_m2c[2, 3]))
+    assert pm.main([str(out), "--threads", "1"]) == 0
+    o = capsys.readouterr().out
+    assert "| mean of 1 | | (a) |" in o and "| ratio to hybrid | | (b) |" in o
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        pm.checkpoints(tmp_path, {"loops": 1})
