@@ -1,6 +1,7 @@
 """Shared fixtures: the real LM-O data (read-only, from ../shared) and small generated objects."""
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -35,3 +36,16 @@ def lmo_scene(lmo):
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load_script("benchmarks/pose_modes.py")``: a repo script (not a package module) as a module."""
+    def load(relpath: str):
+        path = REPO / relpath
+        spec = importlib.util.spec_from_file_location(f"script_{path.stem}", path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -76,14 +76,10 @@ def test_dataset_mode_errors(lmo_root, tmp_path):
     assert p.returncode == 2 and "--bf16: invalid choice: 'fast'" in p.stderr, p.stderr
 
 
-def test_bf16_flag_maps_to_the_configs_auto_on_off():
-    import importlib.util
-
+def test_bf16_flag_maps_to_the_configs_auto_on_off(load_script):
     from texpose.texture.cli import BF16_CHOICES
 
-    spec = importlib.util.spec_from_file_location("bake_texture_script", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("scripts/bake_texture.py")
     assert mod.parse_args([]).bf16 == "auto" and BF16_CHOICES["auto"] is None
     assert [BF16_CHOICES[mod.parse_args(["--bf16", v]).bf16] for v in ("on", "off")] == [True, False]
 

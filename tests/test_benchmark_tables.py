@@ -1,7 +1,6 @@
 """The markdown tables of benchmarks/selfsup.py and selfsup_runs.py, from hand-made summaries (no run)."""
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -9,17 +8,9 @@ import numpy as np
 import pytest
 
 
-def _load(name: str):
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
-def bench():
-    return _load("selfsup")
+def bench(load_script):
+    return load_script("benchmarks/selfsup.py")
 
 
 def _m(add, re, z):
@@ -51,8 +42,8 @@ def test_markdown_gain_means_and_per_loop(bench):
     assert "Per loop" not in bench.markdown(summary, ["texpose"])
 
 
-def test_runs_table_pools_gains_over_runs(tmp_path, capsys):
-    runs = _load("selfsup_runs")
+def test_runs_table_pools_gains_over_runs(tmp_path, capsys, load_script):
+    runs = load_script("benchmarks/selfsup_runs.py")
 
     def write(folder, seed, objs):
         d = tmp_path / folder / "cpu"
@@ -104,7 +95,7 @@ def test_train_stats_and_table(bench, tmp_path):
     assert "| 1 | texpose | loop1/finetune | 900 | 60 |" in lines
 
 
-def test_calibrated_columns_and_pooled_calibrated_gain(bench, tmp_path, capsys):
+def test_calibrated_columns_and_pooled_calibrated_gain(bench, tmp_path, capsys, load_script):
     """With depth_calibration the summary holds syn_cal / texpose_cal: extra columns, a second gain
     ((b) + cal against (a) as it is), and selfsup_runs.py --calibrated pools that gain."""
     methods = {"syn": {"metrics": _m(0.10, 20.0, 1.04)}, "texpose": {"metrics": _m(0.20, 15.0, 1.03)},
@@ -117,7 +108,7 @@ def test_calibrated_columns_and_pooled_calibrated_gain(bench, tmp_path, capsys):
            "gain (b) + cal - (a) | paper syn |" in hdr
     duck = next(ln for ln in lines if ln.startswith("| 9 duck | 62/61 |"))
     assert "| 10.0 | 20.0 | 8.0 | 26.0 | 10.0 | 16.0 | 15.0 | 55.5 | +40.5 |" in duck
-    runs = _load("selfsup_runs")
+    runs = load_script("benchmarks/selfsup_runs.py")
     (tmp_path / "r" / "cpu").mkdir(parents=True)
     (tmp_path / "r" / "cpu" / "summary.json").write_text(json.dumps(summary))
     assert runs.main([str(tmp_path / "r"), "--calibrated"]) == 0
@@ -127,7 +118,7 @@ def test_calibrated_columns_and_pooled_calibrated_gain(bench, tmp_path, capsys):
     assert "| 9 duck | 1 | 10.0 -> 20.0 | +10.0 |" in capsys.readouterr().out
 
 
-def test_error_sources_tells_a_depth_error_from_a_rotation_error(tmp_path, capsys):
+def test_error_sources_tells_a_depth_error_from_a_rotation_error(tmp_path, capsys, load_script):
     """benchmarks/error_sources.py on a hand-made run: (a) the GT poses 5 % too far, (b) the GT poses
     turned by 30 deg. GT depth fixes (a) only, GT rotation (b) only, GT translation (a) only."""
     from scipy.spatial.transform import Rotation
@@ -152,7 +143,7 @@ def test_error_sources_tells_a_depth_error_from_a_rotation_error(tmp_path, capsy
         turned.append(PoseEstimate(2, im, 9, 1.0, Tr))
     write_results(run / "results_syn.csv", far)
     write_results(run / "results_selfsup.csv", turned)
-    src = _load("error_sources")
+    src = load_script("benchmarks/error_sources.py")
     rows = {r["method"]: r for r in src.run_rows(run)}
     assert set(rows) == {"(a)", "(b)"}
     a, b = rows["(a)"], rows["(b)"]

@@ -324,14 +324,10 @@ def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_pose_modes_benchmark_repredicts_the_runs_own_results(texpose_run, tmp_path, capsys):
+def test_pose_modes_benchmark_repredicts_the_runs_own_results(texpose_run, tmp_path, capsys, load_script):
     """benchmarks/pose_modes.py on the tiny run: its hybrid predictions are the run's results (a) and
     (b), its recall the run's, and "fused" only moves the hybrid along its ray to sqrt(z_hybrid z_pnp)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_pose_modes", REPO / "benchmarks" / "pose_modes.py")
-    pm = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(pm)
+    pm = load_script("benchmarks/pose_modes.py")
     _, out, _ = texpose_run
     rows = pm.run_rows(out, tmp_path)
     assert {(r["method"], r["mode"]) for r in rows} == {(t, m) for t in ("(a)", "(b)") for m in pm.MODES}
