@@ -122,3 +122,22 @@ def test_time_budget_stops_and_anneals(textured_mesh, tmp_path):
     assert 2.4 <= tr.elapsed < 2.4 + 5.0
     lrs = [h["lr"] for h in tr.history]
     assert lrs[0] == cfg.lr and lrs[-1] < 0.3 * cfg.lr
+
+
+def test_weight_init_follows_the_seed(textured_mesh, tmp_path):
+    """Two trainers with one seed start from the same weights (and the global RNG is left alone);
+    another seed starts elsewhere."""
+    import torch
+
+    bank = synth_crops(textured_mesh, 4, 32, np.random.default_rng(0), tiny_synth_config(), progress=False)
+    obj = ObjectModel.from_mesh(1, textured_mesh)
+
+    def weights(seed: int, d: str):
+        cfg = PoseTrainConfig(obj_ids=[1], model=PoseModelConfig(input_size=32), iterations=1, seed=seed, threads=1)
+        return PoseTrainer(cfg, [obj], bank, tmp_path / d, resume=False, progress=False).model.state_dict()
+
+    state = torch.random.get_rng_state()
+    a, b, c = weights(3, "a"), weights(3, "b"), weights(4, "c")
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)

@@ -103,7 +103,9 @@ class PoseTrainer:
         self.out = Path(out_dir)
         self.progress = progress
         cfg.model.num_objects = len(cfg.obj_ids)
-        self.model = PoseNet(cfg.model).to(cfg.device)
+        with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
+            torch.manual_seed(cfg.seed)
+            self.model = PoseNet(cfg.model).to(cfg.device)
         # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.augment = Augmenter(cfg.augment)
