@@ -1,11 +1,11 @@
-# Two entry points a new user needs: `make demo` and `make test`.
+# Two entry points a new user needs: `make demo` and `make test` (`make test-fast`: the unit tests only).
 # Each creates .venv (Python 3.11) with every dependency on first use.
 PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean-venv
+.PHONY: demo test test-fast bench clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found (bpy 5.0.1 needs exactly Python 3.11)"; exit 1; }
@@ -23,6 +23,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
+
+# unit tests: no Blender renders, no end-to-end runs (a few minutes)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow and not blender" tests
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

@@ -33,6 +33,11 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 MODES = ("pnp", "head", "hybrid", "fused")
 
 
+def box_seed(cfg: dict) -> int:
+    """The run's seed of the jittered GT boxes (predict.box_seed; box_seed in runs of the flat config)."""
+    return cfg.get("predict", {}).get("box_seed", cfg.get("box_seed", 0))
+
+
 def checkpoints(run: Path, cfg: dict) -> dict[str, Path]:
     """(a) and (b)'s checkpoints of a finished run."""
     cks = {"(a)": Path(cfg["pose_model"]) if cfg.get("pose_model") else run / "pretrain" / "checkpoint.pt",
@@ -65,7 +70,7 @@ def run_rows(run: Path, work: Path) -> list[dict]:
         est = {}
         for mode in ("pnp", "head", "hybrid"):
             path = predict_dataset(ck, ds, [sid], work / tag / mode, split, None, list(cfg["test_images"]),
-                                   list(cfg["obj_ids"]), cfg.get("box_seed", 0), "cpu", mode, progress=False)
+                                   list(cfg["obj_ids"]), box_seed(cfg), "cpu", mode, progress=False)
             est[mode] = {(e.im_id, e.obj_id): e for e in read_results(path)}
         # LM-O has one instance per object and image, so (image, object) names an estimate
         est["fused"] = {k: fuse(e, est["pnp"][k]) if k in est["pnp"] else e for k, e in est["hybrid"].items()}

@@ -46,18 +46,18 @@ PAPER = {1: (44.0, 60.5), 5: (83.9, 93.4), 6: (49.1, 56.1), 8: (88.5, 92.5), 9: 
 PAPER_MEAN = (52.9, 66.7)
 NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox*", 11: "glue*", 12: "holepuncher"}
 
-PRESETS = {
-    "tiny": {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
-             "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
-             "pretrain_renders": 4, "render_size": 64, "render_samples": 2, "finetune_minutes": None,
-             "finetune_iterations": 20,
-             "overlay_frames": 2, "pseudo_evals": 40},
+PRESETS = {  # config overrides (texpose/pipeline/config.py)
+    "tiny": {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16},
+             "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
+             "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
+             "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
+             "pseudo": {"max_evals": 40}},
     "cpu": {},
-    "gpu": {"device": "cuda", "render_device": "cuda", "synth_crops": 20000, "input_size": 128, "width": 64,
-            "pretrain_minutes": 90.0, "texture_pretrain_iters": 20000, "texture_iters": 20000,
-            "bake_resolution": 1024, "renders": 2000, "pretrain_renders": 5000, "render_size": 256,
-            "render_samples": 32,
-            "render_denoise": "oidn", "finetune_minutes": 45.0},
+    "gpu": {"device": "cuda", "pose": {"num_synth": 20000, "model": {"input_size": 128, "width": 64}, "minutes": 90.0},
+            "texture": {"pretrain": {"iters": 20000}, "train": {"iters": 20000}}, "bake": {"resolution": 1024},
+            "render": {"device": "cuda", "frames": 2000, "cad_frames": 5000, "crop": {"size": 256}, "samples": 32,
+                       "denoise": "oidn"},
+            "finetune": {"minutes": 45.0}},
 }
 METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}
 CAL = "_cal"  # suffix: the same model with its label-free depth factor (config depth_calibration)
@@ -104,7 +104,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-images", type=int, default=None, help="use only the first N images showing the object")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="config overrides")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                    help="config overrides, dotted for a stage's keys (e.g. pose.minutes=30)")
     ap.add_argument("--dataset", default=str(LMO))
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_selfsup"))
     args = ap.parse_args(argv)
@@ -114,15 +115,15 @@ def main(argv=None) -> int:
 
     from texpose.data.bop import BopDataset
     from texpose.eval.plots import plot_recall_curves
+    from texpose.config import merge, parse_overrides
     from texpose.pipeline import config_from_dict, run_selfsup
-    from texpose.pipeline import _parse_set
 
     ds = BopDataset(args.dataset)
     obj_ids = [int(x) for x in args.obj_ids.split(",")]
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if methods[0] != "texpose":
         methods = ["texpose"] + [m for m in methods if m != "texpose"]
-    overrides = {**PRESETS[args.preset], **_parse_set(args.set)}
+    overrides = merge(PRESETS[args.preset], parse_overrides(args.set))
     root = Path(args.out) / args.preset
     summary = _load_summary(root / "summary.json", {"preset": args.preset, "threads": args.threads,
                                                     "seed": args.seed, "max_images": args.max_images,
@@ -134,9 +135,9 @@ def main(argv=None) -> int:
         pre_ck = None
         for m in methods:
             out = root / f"obj_{oid:06d}" / m
-            d = {"dataset": args.dataset, "scene_id": 2, "obj_ids": [oid], "train_images": train,
-                 "test_images": test, "out": str(out), "scheme": m, "threads": args.threads, "seed": args.seed,
-                 **overrides}
+            d = merge({"dataset": args.dataset, "scene_id": 2, "obj_ids": [oid], "train_images": train,
+                       "test_images": test, "out": str(out), "scheme": m, "threads": args.threads,
+                       "seed": args.seed}, overrides)
             if m != "texpose":
                 d["pose_model"] = pre_ck
             t0 = time.perf_counter()

@@ -23,7 +23,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -94,7 +93,7 @@ def bake_and_check(tr: TextureTrainer, mesh: Mesh, obj: int, out: Path, evaluate
     OBJ in Blender at a training pose against the field's own volume render there."""
     from benchmarks.bake import blender_render
     from texpose.bake import BakeConfig, NormalViewQuery, TrainingView, bake_field, coverage_from_views
-    from texpose.bake.job import field_radiance
+    from texpose.texture.renders import field_radiance
 
     ds, fld = tr.ds, tr.field.eval()
     views = [TrainingView(v.T_m2c, v.K_crop, ds.crop_size, ds.crop_size, v.mask) for v in ds.views]

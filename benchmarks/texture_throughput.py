@@ -41,7 +41,6 @@ def main(argv=None) -> int:
     ap.add_argument("--dataset", default=str(LMO))
     args = ap.parse_args(argv)
 
-    import torch
 
     from texpose.data.bop import BopDataset
     from texpose.runinfo import set_threads

@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     rc = texpose(["eval", "--dataset", a.dataset, "--results", str(out / "results_perturbed.csv"),
                   "--out", str(out / "metrics.json"), "--curves", str(out / "recall_curves.png")])
     rc |= texpose(["overlay", "--dataset", a.dataset, "--results", str(out / "results_perturbed.csv"),
-                   "--scene", "2", "--images", ",".join(map(str, scene.image_ids[:6])), "--out", str(out / "overlays")])
+                   "--scene-id", "2", "--images", ",".join(map(str, scene.image_ids[:6])), "--out", str(out / "overlays")])
     return rc
 
 

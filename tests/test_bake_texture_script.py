@@ -1,5 +1,5 @@
-"""scripts/bake_texture.py end to end at tiny sizes: the demo pipeline (Blender photos ->
-noisy poses -> texture learning -> bake -> export -> held-out scores) and the dataset mode
+"""``texpose bake`` / scripts/bake_texture.py end to end at tiny sizes: the demo pipeline (Blender
+photos -> noisy poses -> texture learning -> bake -> export -> held-out scores) and the dataset mode
 on real LM-O images, plus its clear errors on bad input."""
 import json
 import subprocess
@@ -16,11 +16,18 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "bake_texture.py"
 
 
+@pytest.mark.slow
+@pytest.mark.blender
 def test_demo_pipeline_tiny(tmp_path):
-    from texpose.demo import DemoConfig, run_demo
+    from texpose.bake.bake import BakeConfig
+    from texpose.pipeline.demo import DemoConfig, run_demo
+    from texpose.pipeline.learn_bake import LearnBakeConfig
+    from texpose.texture.config import LearnConfig, PretrainConfig, TextureConfig
 
+    learn = LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=100), train=TextureConfig(iters=100)),
+                            bake=BakeConfig(resolution=256))
     cfg = DemoConfig(out=str(tmp_path / "demo"), n_train=6, n_test=2, image_size=128, focal_px=280.0,
-                     pretrain_iters=40, iters=30, resolution=256, samples=4)
+                     samples=4, learn=learn)
     rep = run_demo(cfg)
     out = Path(cfg.out)
     for f in ("side_by_side.png", "report.json", "initial_poses.json", "run_info_demo.json",
@@ -30,6 +37,11 @@ def test_demo_pipeline_tiny(tmp_path):
     assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                                    "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
     assert all(np.isfinite(v) for v in rep["psnr_db"].values())
+    # what was learned: the baked atlas is closer to the (training) photos than the CAD colours (measured:
+    # 12.9 vs 11.3 dB), and the atlas holds what the field renders (34.7 dB). Six 128 px photos and 100
+    # steps are too few to beat the CAD on the held-out views too (the full demo does: README)
+    tr = json.loads((out / "baked" / "report.json").read_text())["psnr_train_views_db"]
+    assert tr["baked"] > tr["cad"] + 1.0 and tr["baked_vs_field"] > 30.0, tr
     # the learner saw noisy poses only: initial poses differ from the rendered truth
     init = json.loads((out / "initial_poses.json").read_text())
     gt = json.loads(next((out / "photos" / "test").glob("*/scene_gt.json")).read_text())
@@ -76,14 +88,29 @@ def test_dataset_mode_errors(lmo_root, tmp_path):
     assert p.returncode == 2 and "--bf16: invalid choice: 'fast'" in p.stderr, p.stderr
 
 
-def test_bf16_flag_maps_to_the_configs_auto_on_off(load_script):
-    from texpose.texture.cli import BF16_CHOICES
+def test_bake_options_map_onto_the_mode_configs():
+    """Unset options keep the mode's config (the demo's sizes, LearnBakeConfig's); set ones land in
+    the nested texture and bake configs; --bf16 auto|on|off is None|True|False in both stages."""
+    from texpose.cli import build_parser
+    from texpose.pipeline.cli import learn_bake_config
+    from texpose.pipeline.demo import DemoConfig
+    from texpose.pipeline.learn_bake import LearnBakeConfig
 
-    mod = load_script("scripts/bake_texture.py")
-    assert mod.parse_args([]).bf16 == "auto" and BF16_CHOICES["auto"] is None
-    assert [BF16_CHOICES[mod.parse_args(["--bf16", v]).bf16] for v in ("on", "off")] == [True, False]
+    parse = build_parser().parse_args
+    a = parse(["bake"])
+    demo = learn_bake_config(a, DemoConfig().learn)
+    assert demo == DemoConfig().learn and demo.texture.train.iters == 500 and demo.bake.resolution == 512
+    assert learn_bake_config(a, LearnBakeConfig()) == LearnBakeConfig()
+    c = learn_bake_config(parse(["bake", "--iters", "7", "--pretrain-iters", "5", "--resolution", "64", "--no-adv",
+                                 "--geo-width", "32", "--bf16", "on", "--seed", "3"]), LearnBakeConfig())
+    assert (c.texture.train.iters, c.texture.pretrain.iters, c.bake.resolution, c.seed) == (7, 5, 64, 3)
+    assert not c.texture.train.use_adv and c.texture.train.use_reg and c.texture.pretrain.field.geo_width == 32
+    assert c.texture.train.bf16 is True and c.texture.pretrain.bf16 is True
+    assert learn_bake_config(parse(["bake", "--bf16", "off"]), LearnBakeConfig()).texture.train.bf16 is False
+    assert a.bf16 == "auto" and demo.texture.train.bf16 is None
 
 
+@pytest.mark.slow
 def test_dataset_mode_lmo_tiny(lmo_root, lmo_scene, tmp_path):
     """Learn the duck from 4 real LM-O photos at perturbed poses (few iterations) and bake it."""
     from texpose.geometry import perturb_pose

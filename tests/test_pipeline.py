@@ -12,18 +12,17 @@ import pytest
 
 from texpose.data.results import read_results
 from texpose.pipeline import ConfigError, config_from_dict, load_config
-from texpose.pipeline.stages import StageRunner
+from texpose.pipeline.cache import StageRunner
 
 REPO = Path(__file__).resolve().parents[1]
 LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 
 # tiny sizes: the whole loop for one object in about a minute on one core
-TINY = {"synth_crops": 200, "pretrain_minutes": None, "pretrain_iterations": 60, "batch_size": 16,
-        "texture_pretrain_iters": 20, "texture_iters": 30, "bake_resolution": 128, "renders": 4,
-        "pretrain_renders": 4, "render_size": 64, "render_samples": 2, "finetune_minutes": None,
-        "finetune_iterations": 20,
-        "overlay_frames": 2, "pseudo_evals": 40, "threads": 1, "progress": False,
-        "depth_calibration_min_images": 2}
+TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16},
+        "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
+        "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
+        "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
+        "pseudo": {"max_evals": 40}, "threads": 1, "progress": False, "eval": {"calibration_min_images": 2}}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
 
 
@@ -37,25 +36,86 @@ def test_config_types_defaults_and_id_files(tmp_path):
     (tmp_path / "train.txt").write_text("3\n8 27,36\n")
     cfg = config_from_dict(_base(tmp_path, train_images="train.txt", obj_ids="9", loops=2), base_dir=tmp_path)
     assert cfg.train_images == [3, 8, 27, 36] and cfg.obj_ids == [9] and cfg.loops == 2
-    assert cfg.scheme == "texpose" and cfg.threads == 1 and isinstance(cfg.renders, int)
-    # YAML, paths relative to the file
+    assert cfg.scheme == "texpose" and cfg.threads == 1 and isinstance(cfg.render.frames, int)
+    # YAML, paths relative to the file, a stage key nested and one dotted
     (tmp_path / "c.yaml").write_text(f"dataset: {LMO}\nscene_id: 2\nobj_ids: [9]\ntrain_images: train.txt\n"
-                                     "test_images: '39,41'\nout: runs/x\nscheme: pseudo\npretrain_minutes: null\n")
+                                     "test_images: '39,41'\nout: runs/x\nscheme: pseudo\npose: {minutes: null}\n"
+                                     "render.samples: 3\nrender: {backgrounds: bg}\n")
     cfg = load_config(tmp_path / "c.yaml")
     assert cfg.out == str(tmp_path / "runs" / "x") and cfg.test_images == [39, 41] and cfg.scheme == "pseudo"
-    assert cfg.pretrain_minutes is None
+    assert cfg.pose.minutes is None and cfg.render.samples == 3 and cfg.render.backgrounds == str(tmp_path / "bg")
+    # only the given keys of a stage change; the loop's presets of the others stay
+    assert cfg.pose.num_synth == 3000 and cfg.pose.model.patch_pnp and cfg.render.crop.size == 128
+    # --set on top of the file, dotted
+    cfg = load_config(tmp_path / "c.yaml", {"render": {"samples": 64}, "texture": {"train": {"iters": 9}}})
+    assert cfg.render.samples == 64 and cfg.texture.train.iters == 9 and cfg.texture.pretrain.iters == 600
+
+
+def test_every_default_is_declared_once():
+    """The loop's stage configs are the stages' own: a default the loop does not preset is the stage's."""
+    from texpose.bake.bake import BakeConfig
+    from texpose.pipeline.config import SelfSupConfig
+    from texpose.pose.config import PoseTrainConfig
+    from texpose.render.spec import PoseSource, RenderSettings
+    from texpose.texture.config import TextureConfig
+
+    cfg = SelfSupConfig(dataset="d", scene_id=2, obj_ids=[9], train_images=[1], test_images=[2], out="o")
+    assert cfg.pose.lr == PoseTrainConfig().lr and cfg.pose.augment == PoseTrainConfig().augment
+    assert cfg.texture.train.lambda_adv == TextureConfig().lambda_adv
+    assert cfg.render.adaptive_threshold == RenderSettings().adaptive_threshold
+    assert cfg.render.rot_deg == PoseSource().rot_deg and cfg.bake.padding == BakeConfig().padding
+    assert cfg.render.settings() == RenderSettings(coords=False)  # the loop's renders write no xyz maps
+
+
+def test_resolved_config_carries_the_run_settings(tmp_path):
+    cfg = config_from_dict(_base(tmp_path, seed=5, device="cpu", threads=2, obj_ids=[1, 9])).resolved()
+    assert cfg.pose.seed == 5 and cfg.pose.obj_ids == [1, 9] and cfg.pose.model.num_objects == 2
+    assert cfg.pose.threads == 2 and cfg.render.threads == 2
+    assert cfg.texture.pretrain.seed == cfg.texture.train.seed == 5
+    ft = cfg.finetune_pose("ck.pt")
+    assert ft.fine_tune and ft.lr == 1e-4 and ft.init_checkpoint == "ck.pt"
+    assert (ft.minutes, ft.iterations, ft.num_synth) == (10.0, 3000, cfg.pose.num_synth)
+    assert ft.batch_size == cfg.pose.batch_size and ft.views == cfg.pose.views == "upper"
+
+
+def test_cli_set_takes_dotted_keys_and_rejects_bad_ones(tmp_path, capsys):
+    from texpose.cli import main
+
+    base = ["selfsup", "--dataset", str(LMO), "--scene-id", "2", "--obj-ids", "9", "--train-images", "3",
+            "--test-images", "8", "--out", str(tmp_path / "o"), "--quiet"]
+    for sets, msg in ((["render.samplez=3"], "unknown key(s) render.samplez; valid keys of render: ["),
+                      (["pose.samples=3"], "pose.samples (samples is a key of render: render.samples)"),
+                      (["render.samples=many"], "render.samples: expected an integer (got 'many')"),
+                      (["pose.seed=3"], "pose.seed: set by the run's top-level seed"),
+                      (["render_samples=3"], "render_samples is now render.samples"),
+                      (["seed=3"], "use the dedicated flags"), (["render.samples"], "expected KEY=VALUE")):
+        assert main(base + [x for s in sets for x in ("--set", s)]) == 1, sets
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, (sets, err)
+    p = tmp_path / "c.yaml"
+    p.write_text(f"dataset: {LMO}\nscene_id: 2\nobj_ids: [9]\ntrain_images: [3]\ntest_images: [8]\nout: o\n")
+    assert main(["run", str(p), "--set", "texture.train.iterz=3"]) == 1
+    err = capsys.readouterr().err
+    assert str(p) in err and "texture.train.iterz" in err and "valid keys of texture.train" in err
 
 
 @pytest.mark.parametrize("patch, msg", [
-    ({"renderz": 5}, r"unknown key\(s\) \['renderz'\]"),
-    ({"renders": "many"}, "renders: expected an integer"),
-    ({"use_adv": 1}, "use_adv: expected true or false"),
+    ({"renderz": 5}, r"unknown key\(s\) renderz; valid keys of the top level"),
+    ({"render": {"frames": "many"}}, "render.frames: expected an integer"),
+    ({"texture": {"train": {"use_adv": 1}}}, "texture.train.use_adv: expected true or false"),
     ({"scheme": "magic"}, "scheme: 'magic' not in"),
     ({"test_images": [3, 99]}, r"overlap: \[3\]"),
-    ({"depth_mm": [1, 2, 3]}, r"depth_mm: expected a \[lo, hi\] pair"),
-    ({"render_occluders": [0.5, 2]}, r"render_occluders: expected a \[lo, hi\] pair of integers"),
-    ({"render_occluders": [3, 1]}, r"render_occluders: need 0 <= lo <= hi <= 8"),
-    ({"render_emission": [0.5, 1.5]}, r"render_emission: need 0 <= lo <= hi <= 1"),
+    ({"pose": {"depth_mm": [1, 2, 3]}}, r"pose.depth_mm: expected a \[lo, hi\] pair"),
+    ({"render": {"occluders": [0.5, 2]}}, r"render.occluders: expected a \[lo, hi\] pair of integers"),
+    ({"render": {"occluders": [3, 1]}}, r"render.occluders: need 0 <= lo <= hi <= 8"),
+    ({"render": {"emission": [0.5, 1.5]}}, r"render.emission: need 0 <= lo <= hi <= 1"),
+    ({"render": {"denoise": "magic"}}, r"render.denoise: 'magic' not in"),
+    ({"render": {"crop": {"size": 2}}}, r"render.crop.size: must be >= 4"),
+    ({"pose": {"model": {"input_size": 70}}}, r"pose.model: input_size must be a multiple of 32"),
+    ({"predict": {"pose_mode": "head"}, "pose": {"model": {"patch_pnp": False}}}, "needs pose.model.patch_pnp"),
+    ({"render": {"threads": 3}}, "render.threads: set by the run's top-level threads"),
+    ({"pose": {"model": {"num_objects": 3}}}, "pose.model.num_objects: one head per object of obj_ids"),
+    ({"texture_iters": 5}, "texture_iters is now texture.train.iters"),
 ])
 def test_config_errors_name_the_file_and_key(tmp_path, patch, msg):
     p = tmp_path / "bad.json"
@@ -154,9 +214,9 @@ def test_pretraining_render_job_shows_the_cad_model_at_random_views(tmp_path):
     """Stage (1)'s Blender job: the CAD model with its own colours, random upper-hemisphere views
     at the configured distances, zoomed crops as the loop's renders; valid without Blender."""
     from texpose.data.bop import BopDataset
-    from texpose.pipeline.loop import cad_render_job
+    from texpose.pipeline.stages import cad_render_job
 
-    cfg = config_from_dict(_base(tmp_path, pretrain_renders=7, depth_mm=[600, 900]))
+    cfg = config_from_dict(_base(tmp_path, render={"cad_frames": 7}, pose={"depth_mm": [600, 900]}))
     ds = BopDataset(LMO)
     job = cad_render_job(cfg, ds, 9, tmp_path / "r").validate()
     assert job.num_frames == 7 and len(job.objects) == 1
@@ -164,27 +224,27 @@ def test_pretraining_render_job_shows_the_cad_model_at_random_views(tmp_path):
     assert Path(obj.path) == ds.model_path(9) and obj.material.kind == "mesh" and obj.units == "mm"
     assert job.pose.kind == "random" and job.pose.random.distance_mm == (600.0, 900.0)
     assert job.pose.random.elevation_deg[0] == -10.0
-    assert job.crop.enabled and job.crop.size == cfg.render_size and job.recipe.name == cfg.recipe
+    assert job.crop.enabled and job.crop.size == cfg.render.crop.size and job.recipe.name == cfg.render.recipe
     assert job.recipe.params == {"occluders": [0, 2]}  # LM-O-like occlusion, as the loop's own renders
     assert obj.material.emission == (0.0, 0.0)  # CAD colours are albedos: lit only
     # the loop's defaults: the Patch-PnP head and the hybrid pose
-    assert cfg.pose_mode == "hybrid" and cfg.patch_pnp
+    assert cfg.predict.pose_mode == "hybrid" and cfg.pose.model.patch_pnp
 
 
 def test_textured_render_job_shows_the_baked_texture_partly_unlit(tmp_path):
     """Stage (4)'s job: the baked model's texture holds the real shading, so part of it is shown
-    as radiance (``render_emission``); poses matched to the labels."""
+    as radiance (``render.emission``); poses matched to the labels."""
     from texpose.data.bop import BopDataset
-    from texpose.pipeline.loop import render_job
+    from texpose.pipeline.stages import render_job
 
     sc = Path(LMO) / "test" / "000002"
-    cfg = config_from_dict(_base(tmp_path, render_emission=[0.7, 0.9]))
+    cfg = config_from_dict(_base(tmp_path, render={"emission": [0.7, 0.9]}))
     job = render_job(cfg, BopDataset(LMO), 9, str(Path(LMO) / "models" / "obj_000009.ply"), None, 1,
                      tmp_path / "r")
     obj = job.objects[0]
     assert obj.material.kind == "texture" and obj.material.emission == (0.7, 0.9)
     assert job.pose.kind == "match" and Path(job.pose.scene_camera) == sc / "scene_camera.json"
-    assert config_from_dict(_base(tmp_path)).render_emission == (0.5, 1.0)
+    assert config_from_dict(_base(tmp_path)).render.emission == (0.5, 1.0)
 
 
 # ---------------------------------------------------------------- end to end (real loop, tiny sizes)
@@ -223,6 +283,20 @@ def _check_outputs(out: Path, n_test_instances: int):
     return m, t
 
 
+def _on_own_renders(out: Path, stage: str) -> dict:
+    """The model of ``stage`` evaluated on the loop's renders of the baked duck (their exact labels)."""
+    from texpose.data.bop import BopDataset
+    from texpose.eval.evaluate import EvalConfig, evaluate
+    from texpose.pose.predict import predict_dataset
+
+    ds = BopDataset(out / "loop1" / "render" / "obj_000009" / "bop")
+    res = predict_dataset(out / stage / "checkpoint.pt", ds, [0], out / "probe" / stage.replace("/", "_"),
+                          "train_pbr", mode="hybrid", progress=False)
+    rep = evaluate(ds, read_results(res), EvalConfig(split="train_pbr", models_dir=str(LMO / "models")))
+    assert rep.per_object[9]["n_found"] == TINY["render"]["frames"]
+    return rep.per_object[9]
+
+
 @pytest.fixture(scope="module")
 def texpose_run(tmp_path_factory):
     from texpose.pipeline import run_selfsup
@@ -248,11 +322,22 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
     assert summary["ran"] == stages and summary["skipped"] == []
     m, t = _check_outputs(out, n_test_instances=4)
     assert set(t) == set(stages)
+    # the loop improved what it can at these sizes: the learned texture is closer to the photos than the
+    # CAD colours (measured 15.4 vs 13.4 dB), and fine-tuning on the renders of it halved the
+    # translation error on those renders (82 -> 38 mm)
+    tex = m["loops_detail"][0]["texture"]["9"]
+    assert tex["baked"] > tex["cad"] + 1.0, tex
+    te = {tag: _on_own_renders(out, ck)["mean_te_mm"] for tag, ck in (("pre", "pretrain"), ("ft", "loop1/finetune"))}
+    assert te["ft"] < 0.8 * te["pre"], te
+    # run_info records the resolved tree: the stage configs carry the run's settings
+    info = json.loads((out / "run_info_selfsup.json").read_text())["config"]
+    assert info["pose"]["seed"] == 0 and info["pose"]["obj_ids"] == [9] and info["render"]["threads"] == 1
+    assert info["render"]["frames"] == TINY["render"]["frames"] and info["texture"]["train"]["progress"] is False
     assert m["scheme"] == "texpose" and m["loops_detail"][0]["labels"].startswith("predicted")
     # the stages wrote what the next one read: textured model, N' renders with exact labels
     assert (out / "loop1" / "texture" / "obj_000009" / "obj_000009.ply").is_file()
     rgb = sorted((out / "loop1" / "render" / "obj_000009" / "bop" / "train_pbr" / "000000" / "rgb").glob("*.png"))
-    assert len(rgb) == TINY["renders"]
+    assert len(rgb) == TINY["render"]["frames"]
     for st in stages:  # run info next to every stage's outputs
         assert list((out / st).glob("run_info_*.json")), st
     # labels: predictions only (the CSV holds train images only)
@@ -268,7 +353,7 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
     from texpose.pipeline import run_selfsup
 
     cfg = load_config(cfg_path)
-    cfg.overlay_frames = 1
+    cfg.report.overlay_frames = 1
     s = run_selfsup(cfg)
     assert s["ran"] == ["report"]
     # a change in what evaluate() reports re-runs the evaluations, not the loop
@@ -276,7 +361,7 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
     monkeypatch.setattr(ev_mod, "METRICS_VERSION", ev_mod.METRICS_VERSION + 1)
     assert run_selfsup(cfg)["ran"] == ["eval/syn", "eval/selfsup", "report"]
     # mixing the pretraining CAD renders into fine-tuning re-runs it on both sets of chunks
-    cfg.finetune_cad_renders = True
+    cfg.finetune.cad_renders = True
     s = run_selfsup(cfg)
     assert s["ran"] == ["loop1/finetune", "eval/selfsup", "report"]
     linked = sorted((out / "loop1" / "finetune" / "data" / "train_pbr").iterdir())

@@ -3,7 +3,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from texpose.demo_object import true_colour, write_demo_object
+from texpose.data.demo_object import true_colour, write_demo_object
 from texpose.geometry import MeshRaycaster, load_mesh, make_K, make_T
 from texpose.runinfo import write_run_info
 

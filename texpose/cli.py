@@ -2,33 +2,27 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-# (module, function adding the subparser); a stage whose module is absent is not offered.
-_STAGES = [
-    ("texpose.data.cli", "add_gt_masks_parser"),
-    ("texpose.eval.cli", "add_eval_parser"),
-    ("texpose.render.cli", "add_render_parser"),
-    ("texpose.texture.cli", "add_learn_texture_parser"),
-    ("texpose.bake.cli", "add_bake_parser"),
-    ("texpose.pose.cli", "add_pose_parsers"),
-    ("texpose.pipeline", "add_pipeline_parsers"),
-]
+from . import __version__
+from .data.cli import add_gt_masks_parser
+from .eval.cli import add_eval_parser
+from .pipeline.cli import add_pipeline_parsers
+from .pose.cli import add_pose_parsers
+from .render.cli import add_render_parser
+from .texture.cli import add_learn_texture_parser
+
+# in the order of the pipeline; each adds its subcommands (explicit imports: a missing module fails loudly)
+PARSERS = (add_gt_masks_parser, add_render_parser, add_learn_texture_parser, add_pose_parsers,
+           add_pipeline_parsers, add_eval_parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="texpose", description=__doc__)
-    ap.add_argument("--version", action="version", version=f"texpose {importlib.import_module('texpose').__version__}")
+    ap.add_argument("--version", action="version", version=f"texpose {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    for mod, fn in _STAGES:
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name == mod:
-                continue
-            raise
-        getattr(m, fn)(sub)
+    for add in PARSERS:
+        add(sub)
     return ap
 
 

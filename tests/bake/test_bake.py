@@ -151,7 +151,7 @@ def test_view_query_adapters(sphere):
 def test_field_radiance_modes():
     import torch
 
-    from texpose.bake.job import field_radiance
+    from texpose.texture.renders import field_radiance
     from texpose.texture.field import FieldConfig, TextureField
     from texpose.texture.frame import FieldFrame
     from texpose.texture.renders import surface_radiance

@@ -1,11 +1,10 @@
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from texpose.data import (BopDataset, DataError, GTPose, PoseEstimate, SceneCamera, read_json, read_results,
-                          read_scene_camera, read_scene_gt, read_scene_gt_info, write_camera, write_models_info,
+                          read_scene_camera, read_scene_gt, write_camera, write_models_info,
                           write_results, write_scene_camera, write_scene_gt, write_scene_gt_info)
 from texpose.data.io import atomic_path, read_rgb, write_image
 

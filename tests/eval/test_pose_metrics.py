@@ -2,10 +2,9 @@ import numpy as np
 import pytest
 
 from texpose.data import PoseEstimate
-from texpose.eval import (AdiMetric, EvalConfig, add_error, adi_error, auc, evaluate, proj2d_error, re_te, recall,
-                          symmetry_transforms)
+from texpose.eval import AdiMetric, EvalConfig, add_error, adi_error, auc, evaluate, proj2d_error, re_te, recall
 from texpose.eval.evaluate import load_eval_points
-from texpose.geometry import make_K, make_T, random_rotations
+from texpose.geometry import make_K, make_T, random_rotations, symmetry_transforms
 from texpose.geometry.rotations import axis_angle_to_matrix
 
 

@@ -3,8 +3,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from texpose.geometry import (MeshError, MeshRaycaster, load_mesh, make_K, make_T, model_diameter, raycast_scene,
-                              random_rotations)
+from texpose.geometry import (MeshError, MeshRaycaster, load_mesh, make_K, make_T, model_diameter, raycast_scene)
 from texpose.geometry.mesh import sample_texture
 
 K = make_K(500.0, 500.0, 63.5, 47.5)
@@ -138,12 +137,18 @@ def test_zbuffer_two_objects(tmp_path):
 
 
 def test_colors_from_texture_in_raycast(tmp_path):
-    _write_textured_ply(tmp_path / "q.ply")
+    """Each corner of the image shows its own texel: a flip of u, of v or both (a 180 deg turn)
+    would swap at least two of the four distinct colours."""
+    _, tex = _write_textured_ply(tmp_path / "q.ply")
     m = load_mesh(tmp_path / "q.ply")
     # looking at the quad's front (+z normal faces the camera: rotate 180 deg about x)
     T = make_T(np.diag([1.0, -1.0, -1.0]), [0, 0, 300])
     gb = MeshRaycaster(m).render(T, K, 96, 128)
-    assert gb.hit.sum() > 1000
-    # model +y (texture top, v=1) is image up (row small) after the flip; model -x is image left
-    top_left = gb.color[gb.hit & (np.arange(96)[:, None] < 47) & (np.arange(128)[None] < 63)]
-    assert np.median(top_left, 0)[0] > 0.6  # red-ish quadrant
+    assert gb.hit.all()  # the quad fills the image
+    # model +y (texture top, v=1) is image up after the flip; model -x is image left
+    corners = {"top left": (slice(0, 8), slice(0, 8)), "top right": (slice(0, 8), slice(-8, None)),
+               "bottom left": (slice(-8, None), slice(0, 8)), "bottom right": (slice(-8, None), slice(-8, None))}
+    texel = {"top left": tex[0, 0], "top right": tex[0, 1], "bottom left": tex[1, 0], "bottom right": tex[1, 1]}
+    for name, (rows, cols) in corners.items():
+        got = np.median(gb.color[rows, cols].reshape(-1, 3), 0)
+        np.testing.assert_allclose(got, texel[name] / 255.0, atol=0.15, err_msg=name)

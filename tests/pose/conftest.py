@@ -97,3 +97,25 @@ def tiny_bop(tmp_path_factory) -> Path:
     write_scene_gt(scene / "scene_gt.json", gts)
     write_scene_gt_info(scene / "scene_gt_info.json", infos)
     return root
+
+
+@pytest.fixture(scope="session")
+def trained(tiny_bop, tmp_path_factory):
+    """A model trained for 300 iterations on ray-cast crops of the tiny object (~30 s on one core):
+    (trainer, checkpoint path, dataset, mesh)."""
+    from texpose.data.bop import BopDataset
+    from texpose.geometry.mesh import load_mesh
+    from texpose.pose.config import PoseModelConfig, PoseTrainConfig
+    from texpose.pose.objects import ObjectModel
+    from texpose.pose.synth import synth_crops
+    from texpose.pose.train import PoseTrainer
+
+    mesh = load_mesh(tiny_bop / "models" / "obj_000001.ply")
+    ds = BopDataset(tiny_bop)
+    obj = ObjectModel.from_mesh(1, mesh, ds.models_info[1])
+    bank = synth_crops(mesh, 400, 32, np.random.default_rng(0), tiny_synth_config(), progress=False)
+    cfg = PoseTrainConfig(obj_ids=[1], model=PoseModelConfig(input_size=32), batch_size=16, iterations=300,
+                          threads=1, seed=0)
+    out = tmp_path_factory.mktemp("pose_run")
+    tr = PoseTrainer(cfg, [obj], bank, out, progress=False)
+    return tr, tr.train(), ds, mesh

@@ -4,6 +4,7 @@ import json
 import numpy as np
 
 from texpose.cli import main
+from texpose.data.bop import BopDataset
 from texpose.data.io import read_mask
 from texpose.data.results import read_results
 from texpose.pose.calibrate import DepthCalibration
@@ -57,6 +58,27 @@ def test_train_pose_and_predict_cli(tiny_bop, tmp_path, capsys):
     rc = main(["predict", "--checkpoint", str(tmp_path / "nope.pt"), "--dataset", str(tiny_bop), "--scene-id", "0",
                "--out", str(tmp_path / "x"), "--quiet"])
     assert rc == 1 and "pose checkpoint not found" in capsys.readouterr().err
+
+
+def test_predict_cli_writes_the_trained_models_poses(trained, tiny_bop, tmp_path, capsys):
+    """`texpose predict` from GT boxes with a trained model: a pose for (nearly) every box, the same
+    poses as the library call, and `texpose eval` of them far better than chance."""
+    from texpose.pose.predict import predict_dataset
+
+    _, ck, ds, _ = trained
+    rc = main(["predict", "--checkpoint", str(ck), "--dataset", str(tiny_bop), "--scene-id", "0",
+               "--out", str(tmp_path / "cli"), "--threads", "1", "--quiet"])
+    assert rc == 0
+    ests = read_results(tmp_path / "cli" / "results.csv")
+    assert len(ests) >= 14 and {e.im_id for e in ests} <= set(range(16)), len(ests)
+    lib = read_results(predict_dataset(ck, BopDataset(tiny_bop), [0], tmp_path / "lib", progress=False))
+    assert [(e.im_id, e.obj_id) for e in ests] == [(e.im_id, e.obj_id) for e in lib]
+    np.testing.assert_allclose([e.T_m2c for e in ests], [e.T_m2c for e in lib], atol=1e-9)
+    capsys.readouterr()
+    assert main(["eval", "--dataset", str(tiny_bop), "--results", str(tmp_path / "cli" / "results.csv"),
+                 "--out", str(tmp_path / "m.json")]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())["per_object"]["1"]
+    assert m["n"] == 16 and m["proj2d_recall"] >= 0.5 and m["median_re_deg"] < 20.0, m
 
 
 def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):

@@ -4,14 +4,12 @@ texpose.eval, and beat a trivial baseline (a fixed rotation, translation from th
 import json
 
 import numpy as np
-import pytest
 
 from texpose.data.bop import BopDataset
 from texpose.data.io import read_mask
 from texpose.data.results import PoseEstimate, read_results
 from texpose.eval.evaluate import EvalConfig, evaluate
 from texpose.geometry.conventions import make_T
-from texpose.geometry.mesh import load_mesh
 from texpose.pose.config import PoseModelConfig, PoseTrainConfig
 from texpose.pose.objects import ObjectModel
 from texpose.pose.predict import gt_detections, predict_dataset, read_mask_index
@@ -34,19 +32,6 @@ def box_baseline(ds, scene, dets, diameter):
         t = z * np.array([(c[0] - K[0, 2]) / K[0, 0], (c[1] - K[1, 2]) / K[1, 1], 1.0])
         out.append(PoseEstimate(d.scene_id, d.im_id, d.obj_id, 1.0, make_T(R, t)))
     return out
-
-
-@pytest.fixture(scope="module")
-def trained(tiny_bop, tmp_path_factory):
-    mesh = load_mesh(tiny_bop / "models" / "obj_000001.ply")
-    ds = BopDataset(tiny_bop)
-    obj = ObjectModel.from_mesh(1, mesh, ds.models_info[1])
-    bank = synth_crops(mesh, 400, 32, np.random.default_rng(0), tiny_synth_config(), progress=False)
-    cfg = PoseTrainConfig(obj_ids=[1], model=PoseModelConfig(input_size=32), batch_size=16, iterations=300,
-                          threads=1, seed=0)
-    out = tmp_path_factory.mktemp("pose_run")
-    tr = PoseTrainer(cfg, [obj], bank, out, progress=False)
-    return tr, tr.train(), ds, mesh
 
 
 def test_training_writes_checkpoint_curve_and_run_info(trained):

@@ -3,7 +3,8 @@ import numpy as np
 import trimesh
 
 from texpose.data.bop import ModelInfo
-from texpose.eval.pose_metrics import adi_error, symmetry_transforms
+from texpose.eval.pose_metrics import adi_error
+from texpose.geometry.symmetry import symmetry_transforms
 from texpose.geometry.conventions import make_T
 from texpose.geometry.mesh import Mesh
 from texpose.geometry.raycast import MeshRaycaster

@@ -81,9 +81,15 @@ def test_cli_rerender_given_poses(lmo_root, tmp_path):
     infos = read_scene_gt_info(chunk / "scene_gt_info.json")
     assert sorted(infos) == [3, 8] and len(infos[3]) == 8
     ref = read_scene_gt_info(sc / "scene_gt_info.json")
-    for a, b in zip(infos[3], ref[3]):  # boxes at 1/4 scale agree with BOP's within ~1 px
-        if b.bbox_obj[2] > 0 and a.bbox_obj[2] > 0:
-            assert abs(a.bbox_obj[0] - b.bbox_obj[0] / 4) <= 1.5
+    n = 0
+    for im in (3, 8):  # every amodal box at 1/4 scale agrees with BOP's (x, y, w, h) within ~1 px
+        assert len(infos[im]) == len(ref[im])
+        for a, b in zip(infos[im], ref[im]):
+            if b.bbox_obj[2] <= 0:
+                continue
+            np.testing.assert_allclose(a.bbox_obj, np.array(b.bbox_obj) / 4, atol=1.5, err_msg=f"image {im}")
+            n += 1
+    assert n >= 14
     assert (out / "contact_sheet.png").is_file() and (out / "job.json").is_file()
     assert read_json(out / "run_info_render.json")["seed"] == 0
     assert (chunk / "mask" / "000008_000007.png").is_file()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from texpose.render.spec import job_from_dict
 pytestmark = pytest.mark.blender
 
 
-def _textured_card(folder) -> "Path":
+def _textured_card(folder: Path) -> Path:
     """An 80x60 mm card; texture: left half red, right half blue, top quarter green."""
     V = np.array([[-40, -30, 0], [40, -30, 0], [40, 30, 0], [-40, 30, 0]], dtype=np.float64)
     F = np.array([[0, 1, 2], [0, 2, 3]])

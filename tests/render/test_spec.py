@@ -49,6 +49,14 @@ def test_validation_errors(gen_mesh_path, patch, msg):
 def test_unknown_key_and_missing_file(tmp_path, gen_mesh_path):
     with pytest.raises(JobError, match="unknown key"):
         job_from_dict({"objects": [{"path": "x", "obj_id": 1}], "out_dir": "o", "sampels": 3})
+    # types are checked as the loop's config checks them (texpose.config), dotted keys are nesting
+    with pytest.raises(JobError, match=r"render\.samples: expected an integer \(got 'many'\)"):
+        job_from_dict({"objects": [{"path": "x", "obj_id": 1}], "out_dir": "o", "render": {"samples": "many"}})
+    with pytest.raises(JobError, match=r"objects\[0\]\.obj_id|obj_id: expected an integer"):
+        job_from_dict({"objects": [{"path": "x", "obj_id": "one"}], "out_dir": "o"})
+    job = job_from_dict({"objects": [{"path": "x", "obj_id": 1}], "out_dir": "o", "render.samples": 3,
+                         "camera": {"cam_K": [500, 0, 320, 0, 500, 240, 0, 0, 1]}})
+    assert job.render.samples == 3 and job.camera.cam_K == [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]
     with pytest.raises(JobError, match="not found"):
         job_from_dict({"objects": [{"path": str(tmp_path / "nope.ply"), "obj_id": 1}], "out_dir": "o"}).validate()
 
@@ -190,3 +198,28 @@ def test_planner_poses_from_results_csv(lmo_root, tmp_path):
     plan = pl.frame(2)
     src = [g for im in (3, 8) for g in gt[im] if g.obj_id == 9]
     assert any(np.allclose(plan.T_m2c(0)[:3, 3], g.T_m2c[:3, 3]) for g in src)
+
+
+def test_cli_rerender_flags_pick_images_and_backgrounds(lmo_root, tmp_path):
+    """Re-render mode: --images picks images of --poses, --backgrounds is the photo folder; --images
+    with a job file (which lists its own images) is an error, not silently ignored."""
+    import argparse
+
+    from texpose.data.io import DataError
+    from texpose.render.cli import add_render_parser, job_from_args
+
+    ap = argparse.ArgumentParser()
+    add_render_parser(ap.add_subparsers())
+    sc = lmo_root / "test" / "000002"
+    (tmp_path / "bg").mkdir()
+    a = ap.parse_args(["render", "--models", str(lmo_root / "models"), "--poses", str(sc / "scene_gt.json"),
+                       "--cameras", str(sc / "scene_camera.json"), "--out", str(tmp_path / "o"), "--images", "3,8",
+                       "--recipe", "images", "--backgrounds", str(tmp_path / "bg")])
+    job = job_from_args(a)
+    assert job.pose.kind == "list" and job.pose.im_ids == [3, 8]
+    assert job.recipe.name == "images" and job.recipe.images == str((tmp_path / "bg").resolve())
+    job_file = tmp_path / "job.json"
+    job_file.write_text(json.dumps({"objects": [{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}],
+                                    "out_dir": "o"}))
+    with pytest.raises(DataError, match="--images picks images of --poses"):
+        job_from_args(ap.parse_args(["render", str(job_file), "--images", "3"]))

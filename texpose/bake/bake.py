@@ -32,6 +32,14 @@ class BakeError(RuntimeError):
     """The field or the coverage gave unusable values."""
 
 
+def check_not_blank(atlas: np.ndarray, where: Path) -> None:
+    """A baked atlas that is all one colour (black, usually) means the field learned nothing."""
+    a = np.asarray(atlas, dtype=np.float32) / (255.0 if atlas.dtype == np.uint8 else 1.0)
+    if a.std() < 2e-3 or a.mean() < 0.01:
+        raise BakeError(f"{where}: the baked texture is blank (mean {a.mean():.3f}, std {a.std():.4f}): "
+                        f"the field did not learn the object's appearance; check poses and masks")
+
+
 class RadianceQuery(Protocol):
     """Static radiance of a texture field at surface points.
 

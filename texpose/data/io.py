@@ -16,6 +16,23 @@ class DataError(ValueError):
     """Input data is missing or malformed; the message names the file and the problem."""
 
 
+def parse_id_list(text: str | None) -> list[int] | None:
+    """'3,8,17' or a file with ids (commas/whitespace/newlines) -> [3, 8, 17]."""
+    if text is None:
+        return None
+    p = Path(text)
+    try:
+        is_file = p.is_file()
+    except OSError:  # a long id list is no valid file name (ENAMETOOLONG)
+        is_file = False
+    if is_file:
+        text = p.read_text()
+    try:
+        return [int(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise DataError(f"{text!r}: expected comma-separated integer ids or a file of them") from None
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the same folder; rename it onto ``path`` on success.

@@ -4,27 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
+from ..config import hidden_alias
 from ..data.bop import BopDataset
-from ..data.io import DataError, write_image, write_json
-
-
-def parse_id_list(text: str | None) -> list[int] | None:
-    """'3,8,17' or a file with ids (commas/whitespace/newlines) -> [3, 8, 17]."""
-    if text is None:
-        return None
-    p = Path(text)
-    try:
-        is_file = p.is_file()
-    except OSError:  # a long id list is no valid file name (ENAMETOOLONG)
-        is_file = False
-    if is_file:
-        text = p.read_text()
-    try:
-        return [int(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise DataError(f"{text!r}: expected comma-separated integer ids or a file of them") from None
+from ..data.io import DataError, parse_id_list, write_image, write_json
 
 
 def add_eval_parser(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +16,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", required=True, help="BOP dataset root (models/, models_eval/, SPLIT/SCENE/)")
     p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
     p.add_argument("--split", default="test")
-    p.add_argument("--scene", type=int, action="append", help="scene id (repeatable); default: those in the CSV")
+    p.add_argument("--scene-id", type=int, action="append", help="scene id (repeatable); default: those in the CSV")
+    hidden_alias(p, "--scene", "--scene-id", type=int, action="append")
     p.add_argument("--images", help="image ids to evaluate: '3,8,17' or a file; default: all with GT")
     p.add_argument("--obj-ids", help="objects to evaluate; default: those in the CSV")
     p.add_argument("--symmetric", help="ids of symmetric objects (ADD-S), e.g. 10,11; default: models_info symmetries")
@@ -46,7 +29,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--dataset", required=True)
     o.add_argument("--results", required=True, help="BOP results CSV")
     o.add_argument("--split", default="test")
-    o.add_argument("--scene", type=int, required=True)
+    o.add_argument("--scene-id", type=int, help="scene id (required)")
+    hidden_alias(o, "--scene", "--scene-id", type=int)
     o.add_argument("--images", help="image ids ('3,8' or a file); default: the first 6 in the CSV")
     o.add_argument("--obj-ids", help="objects to draw; default: all in the CSV")
     o.add_argument("--out", required=True, help="output folder (one PNG per image plus overlay_grid.png)")
@@ -60,7 +44,7 @@ def run_eval(args) -> int:
 
     ds = BopDataset(args.dataset)
     ests = read_results(args.results)
-    cfg = EvalConfig(split=args.split, scene_ids=args.scene, im_ids=parse_id_list(args.images),
+    cfg = EvalConfig(split=args.split, scene_ids=args.scene_id, im_ids=parse_id_list(args.images),
                      obj_ids=parse_id_list(args.obj_ids), symmetric=parse_id_list(args.symmetric))
     rep = evaluate(ds, ests, cfg)
     print(rep.table())
@@ -84,15 +68,17 @@ def run_overlay(args) -> int:
     from ..geometry.raycast import MeshRaycaster
     from .overlay import GREEN, RED, pose_overlay, tile
 
+    if args.scene_id is None:
+        raise DataError("texpose overlay: --scene-id is required")
     ds = BopDataset(args.dataset)
-    scene = ds.scene(args.scene, args.split)
-    ests = [e for e in read_results(args.results) if e.scene_id == args.scene]
+    scene = ds.scene(args.scene_id, args.split)
+    ests = [e for e in read_results(args.results) if e.scene_id == args.scene_id]
     objs = parse_id_list(args.obj_ids)
     if objs is not None:
         ests = [e for e in ests if e.obj_id in objs]
     ims = parse_id_list(args.images) or sorted({e.im_id for e in ests})[:6]
     if not ims:
-        raise DataError(f"{args.results}: no estimates for scene {args.scene}")
+        raise DataError(f"{args.results}: no estimates for scene {args.scene_id}")
     casters: dict[int, MeshRaycaster] = {}
 
     def caster(oid):

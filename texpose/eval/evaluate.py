@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -19,8 +18,8 @@ import trimesh
 from ..data.bop import BopDataset, ModelInfo
 from ..data.io import DataError
 from ..data.results import PoseEstimate
-from .pose_metrics import (AdiMetric, add_error, auc, proj2d_error, re_te, recall, recall_curve,
-                           symmetry_transforms)
+from ..geometry.symmetry import symmetry_transforms
+from .pose_metrics import AdiMetric, add_error, auc, proj2d_error, re_te, recall, recall_curve
 
 # Bumped whenever evaluate()'s report changes, so that cached evaluations of the pipeline rerun
 # (2: median_re_deg and median_z_ratio).

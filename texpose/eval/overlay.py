@@ -1,7 +1,6 @@
 """Pose overlays: model silhouette outlines of estimated (red) and GT (green) poses."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np

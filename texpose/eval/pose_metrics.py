@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry.rotations import axis_angle_to_matrix, rotation_error_deg
+from ..geometry.rotations import rotation_error_deg
 
 _CHUNK = 2_000_000  # points x poses per block, to bound memory
 
@@ -89,29 +89,6 @@ def re_te(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     re = rotation_error_deg(Te[:, :3, :3], Tg[:, :3, :3])
     te = np.linalg.norm(Te[:, :3, 3] - Tg[:, :3, 3], axis=-1)
     return re, te
-
-
-def symmetry_transforms(symmetries_discrete: list[np.ndarray],
-                        symmetries_continuous: list[tuple[np.ndarray, np.ndarray]],
-                        diameter: float, max_sym_disc_step: float = 0.01) -> np.ndarray:
-    """All symmetry transforms (S, 4, 4), identity first, as bop_toolkit's
-    get_symmetry_transformations: continuous ones discretised so that a point at
-    the model's radius moves by at most ``max_sym_disc_step`` x diameter per step."""
-    disc = [np.eye(4)] + [np.asarray(s, dtype=np.float64).reshape(4, 4) for s in symmetries_discrete]
-    cont = [np.eye(4)]
-    for axis, offset in symmetries_continuous:
-        axis = np.asarray(axis, dtype=np.float64)
-        axis = axis / np.linalg.norm(axis)
-        offset = np.asarray(offset, dtype=np.float64)
-        n = max(int(np.ceil(np.pi / max_sym_disc_step)), 1)  # step angle ~ 2 * step (radius = d / 2)
-        for k in range(1, n):
-            R = axis_angle_to_matrix(axis * (2 * np.pi * k / n))
-            T = np.eye(4)
-            T[:3, :3] = R
-            T[:3, 3] = -R @ offset + offset
-            cont.append(T)
-    out = [d @ c for d in disc for c in cont]
-    return np.stack(out)
 
 
 def symmetric_min(errors_per_sym: np.ndarray) -> np.ndarray:

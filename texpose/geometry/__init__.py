@@ -7,3 +7,4 @@ from .raycast import GBuffer, MeshRaycaster, SceneRaycast, raycast_scene
 from .rotations import (allocentric_to_egocentric, egocentric_to_allocentric, is_rotation, matrix_to_rot6d,
                         perturb_pose, random_rotation_by_angle, random_rotations, rot6d_to_matrix,
                         rotation_error_deg)
+from .symmetry import symmetry_transforms

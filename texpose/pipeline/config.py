@@ -1,32 +1,15 @@
-"""The self-supervision loop's typed config (``texpose selfsup`` flags = ``texpose run`` keys).
+"""The self-supervision loop's typed config: one tree, a sub-config per stage.
 
-Default sizes are chosen so that one loop for one object fits in about an hour on
-2 CPU cores (threads=1 per process, measured in benchmarks/selfsup.py):
-
-=====================  ==========  ===================================================
-size                   CPU default  larger settings for a GPU (``device: cuda``)
-=====================  ==========  ===================================================
-synth_crops            3000         20000 ray-cast crops per object
-pretrain_renders       1000         5000 Blender renders of the CAD model (its own colours)
-input_size / width     64 / 32      128 / 64 (or 256 / 64, GDR-Net's crop)
-pretrain_minutes       15           60-120 (or ``pretrain_iterations``)
-texture_pretrain_iters 600          50000 (official E_pre)
-texture_iters          600          20000-138000 (official duck: ~138k)
-texture_crop_size      128          128 (the official crop)
-bake_resolution        512          1024
-renders (N')           1000         2000 (the official code: 1869 novel views)
-render_size            128          256
-render_samples         8            32 with ``render_denoise: oidn``
-render_occluders       [0, 2]       [0, 2] primitives in front of the object per render
-render_emission        [0.5, 1.0]   share of the baked texture shown as unlit radiance, per render
-finetune_minutes       10           30-60
-finetune_synth_crops   = synth_crops  (the pretraining crops are reused; 0: renders only)
-=====================  ==========  ===================================================
-
-Blender renders on the CPU here; on a GPU machine set ``render_device: cuda`` (or optix).
-
-A config file for ``texpose run`` (YAML or JSON; relative paths are relative to the file;
-id lists are lists, "3,8,17" strings, or files of ids)::
+The run-wide keys (data, scheme, device, threads, seed) sit at the top; each stage reads its
+own sub-config, and the sub-configs *are* the stage configs (``pose`` is the
+:class:`~texpose.pose.config.PoseTrainConfig` of pretraining, ``texture`` the texture
+learner's :class:`~texpose.texture.config.LearnConfig`, ``bake`` the
+:class:`~texpose.bake.bake.BakeConfig`, ``render`` Blender's
+:class:`~texpose.render.spec.RenderSettings` plus what the loop's jobs vary, ...), so every
+default is declared once, in the stage's own config; the loop's sizes are the presets below.
+Keys are dotted: ``texpose selfsup ... --set render.samples=64 --set pose.minutes=30``, or in a
+``texpose run CONFIG`` file (YAML/JSON; relative paths are relative to the file; id lists are
+lists, "3,8,17" strings, or files of ids)::
 
     dataset: ../shared/data/lmo
     scene_id: 2
@@ -35,25 +18,118 @@ id lists are lists, "3,8,17" strings, or files of ids)::
     test_images: test_ids.txt
     out: runs/selfsup_duck
     scheme: texpose          # or pseudo, gt
-    pretrain_minutes: 15
-    renders: 1000
+    pose: {minutes: 15}
+    render: {frames: 1000, samples: 8}
+
+Default sizes fit one loop for one object in about an hour on 2 CPU cores (threads=1 per
+process, measured in benchmarks/selfsup.py); ``benchmarks/selfsup.py --preset gpu`` holds
+larger ones:
+
+===========================  ===========  ================================================
+key                          CPU default  larger settings for a GPU (``device: cuda``)
+===========================  ===========  ================================================
+pose.num_synth               3000         20000 ray-cast crops per object
+render.cad_frames            1000         5000 Blender renders of the CAD model (its own colours)
+pose.model.input_size/width  64 / 32      128 / 64 (or 256 / 64, GDR-Net's crop)
+pose.minutes                 15           60-120 (or ``pose.iterations`` with minutes null)
+texture.pretrain.iters       600          50000 (official E_pre)
+texture.train.iters          600          20000-138000 (official duck: ~138k)
+bake.resolution              512          1024
+render.frames (N')           1000         2000 (the official code: 1869 novel views)
+render.crop.size             128          256
+render.samples               8            32 with ``render.denoise: oidn``
+render.occluders             [0, 2]       primitives in front of the object per render
+render.emission              [0.5, 1.0]   share of the baked texture shown as unlit radiance
+finetune.minutes             10           30-60
+===========================  ===========  ================================================
+
+Blender renders on the CPU here; on a GPU machine set ``render.device: cuda`` (or optix).
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
-import types
-import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
-from ..data.io import DataError, read_json
+from ..bake.bake import BakeConfig
+from ..config import ConfigError, default_of, from_dict, load_mapping, merge
+from ..pose.config import PoseModelConfig, PoseTrainConfig
+from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings
+from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
+from .refine import RefineConfig
 
 SCHEMES = ("texpose", "pseudo", "gt")
+POSE_MODES = ("pnp", "head", "hybrid")
 
 
-class ConfigError(DataError):
-    """A self-supervision config is malformed; the message names the file and the key."""
+@dataclass
+class PredictConfig:
+    """(2, 6) How the estimator is applied to the real images (labels, calibration, evaluation)."""
+
+    pose_mode: str = "hybrid"   # pnp | head | hybrid (head and hybrid need pose.model.patch_pnp)
+    box_seed: int = 0           # seed of the jittered GT boxes (the same boxes for every method)
+
+
+def _loop_crops() -> CropSpec:
+    return CropSpec(enabled=True, pad_scale=2.0, scale_jitter=0.1, shift_jitter=0.05)
+
+
+@dataclass
+class RenderStageConfig(RenderSettings):
+    """(1, 4) The loop's Blender jobs: the CAD model with its own colours for pretraining, and the
+    baked model at poses matched to the labels. Cycles settings are RenderSettings' fields
+    (``render.samples``, ``render.denoise``, ``render.device``, ...)."""
+
+    coords: bool = False                  # the loop reads no xyz / NOCS maps
+    frames: int = 1000                    # N' views of the baked model per object and loop
+    cad_frames: int = 1000                # views of the CAD model per object, for pretraining (0: none)
+    crop: CropSpec = field(default_factory=_loop_crops)  # zoomed crops of pad_scale x the projected box
+    recipe: str = "hdri"                  # hdri | images | room | plain | black (blender_scenes/)
+    backgrounds: str | None = None        # folder of photos (recipe 'images', room textures)
+    occluders: tuple[int, int] = (0, 2)   # random primitives in front of the object per frame (LM-O occlusion)
+    emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (it holds real shading)
+    rot_deg: float = default_of(PoseSource, "rot_deg")  # perturbation of the matched predicted poses
+    lateral_mm: float = default_of(PoseSource, "lateral_mm")
+    depth_frac: float = default_of(PoseSource, "depth_frac")
+
+    def settings(self) -> RenderSettings:
+        """The Cycles settings alone (what a JobSpec's ``render`` holds)."""
+        return RenderSettings(**{f.name: getattr(self, f.name) for f in dataclasses.fields(RenderSettings)})
+
+
+@dataclass
+class FinetuneConfig:
+    """(5) Fine-tuning: the pretraining's settings (``pose.*``) with lr 1e-4, frozen batch-norm
+    statistics and these budgets."""
+
+    minutes: float | None = 10.0
+    iterations: int = 3000                # used when minutes is null
+    synth_crops: int | None = None        # ray-cast CAD crops per object mixed in; None: pose.num_synth (reused)
+    cad_renders: bool = False             # texpose, gt: also mix in the pretraining renders of the CAD model
+
+
+@dataclass
+class EvalStageConfig:
+    """(6) Evaluation of the models before and after self-supervision on the test images."""
+
+    depth_calibration: bool = True        # also report each model with its label-free depth factor
+    calibration_min_images: int = 20      # fewer train images with a pose: factor 1 (median SE ~7.5 % / sqrt(n))
+
+
+@dataclass
+class ReportConfig:
+    overlay_frames: int = 4               # test images drawn with GT, before and after
+
+
+def _loop_pose() -> PoseTrainConfig:
+    """The loop's estimator: the Patch-PnP head (its translation halves the depth error on LM-O,
+    used by the hybrid pose), 3000 ray-cast crops from the upper hemisphere, 15 minutes."""
+    return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), minutes=15.0, num_synth=3000, views="upper")
+
+
+def _loop_texture() -> LearnConfig:
+    return LearnConfig(pretrain=PretrainConfig(iters=600), train=TextureConfig(iters=600))
 
 
 @dataclass
@@ -68,208 +144,156 @@ class SelfSupConfig:
     test_images: list[int]
     out: str
     split: str = "test"
-    # method
+    # method and run
     scheme: str = "texpose"              # texpose | pseudo (pseudo-pose self-training) | gt (upper bound)
     loops: int = 1                       # repeats of stages 2-5, each from the last fine-tuned model
     pose_model: str | None = None        # skip pretraining: a train-pose checkpoint of these objects
-    device: str = "cpu"
+    device: str = "cpu"                  # torch device of every stage (Blender's: render.device)
     threads: int = 1                     # torch / OpenCV / Blender threads
     seed: int = 0
-    box_seed: int = 0                    # seed of the jittered GT boxes (same for every method)
-    pose_mode: str = "hybrid"            # pnp | head | hybrid (head/hybrid need patch_pnp)
-    # (1) pretraining on ray-cast crops and Blender renders of the CAD models
-    input_size: int = 64
-    width: int = 32
-    patch_pnp: bool = True               # the head's translation halves the depth error on LM-O (hybrid)
-    synth_crops: int = 3000              # per object
-    views: str = "upper"                 # sphere | upper (LineMOD convention)
-    depth_mm: tuple[float, float] = (550.0, 1250.0)
-    pretrain_renders: int = 1000         # Blender renders per object of the CAD model with its own colours
-    pretrain_minutes: float | None = 15.0
-    pretrain_iterations: int = 20000     # used when pretrain_minutes is null
-    batch_size: int = 32
-    # (3) texture learning + bake
-    texture_pretrain_iters: int = 600
-    texture_iters: int = 600
-    texture_crop_size: int = 128
-    texture_batch_images: int = 8
-    texture_width: int = 128
-    use_adv: bool = True
-    use_reg: bool = True
-    bake_resolution: int | None = 512
-    # (4) rendering N' views of the baked model (Blender)
-    renders: int = 1000                  # N' per object
-    render_size: int = 128               # zoomed crops of render_pad x the projected box
-    render_pad: float = 2.0
-    render_samples: int = 8
-    render_denoise: str = "none"
-    render_device: str = "cpu"
-    recipe: str = "hdri"                 # hdri | images | room | plain | black
-    backgrounds: str | None = None       # folder of photos (recipe 'images', room textures)
-    render_rot_deg: float = 10.0         # perturbation of the matched predicted poses
-    render_lateral_mm: float = 10.0
-    render_depth_frac: float = 0.05
-    render_occluders: tuple[int, int] = (0, 2)  # random primitives in front of the object per frame (LM-O occlusion)
-    render_emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (holds real shading)
-    # (5) fine-tuning
-    finetune_minutes: float | None = 10.0
-    finetune_iterations: int = 3000      # used when finetune_minutes is null
-    finetune_crops_per_instance: int = 2
-    finetune_synth_crops: int | None = None  # ray-cast CAD crops per object mixed in; None: synth_crops (reused), 0: none
-    finetune_cad_renders: bool = False   # texpose, gt: also mix in the pretraining Blender renders of the CAD model
-    # pseudo scheme: render-and-compare refinement of the predicted poses
-    pseudo_evals: int = 150              # silhouette renders per instance
-    pseudo_scale: float = 0.5            # image scale of the silhouette comparison
-    # (6) evaluation and report
-    depth_calibration: bool = True       # also report each model with its label-free depth factor (pose/calibrate.py)
-    depth_calibration_min_images: int = 20  # fewer train images with a pose: factor 1 (median SE ~7.5 % / sqrt(n))
-    overlay_frames: int = 4
     progress: bool = True
+    # the stages
+    pose: PoseTrainConfig = field(default_factory=_loop_pose)            # (1) pretraining
+    predict: PredictConfig = field(default_factory=PredictConfig)        # (2) labels, (6) evaluation
+    pseudo: RefineConfig = field(default_factory=RefineConfig)           # (2') scheme pseudo
+    texture: LearnConfig = field(default_factory=_loop_texture)          # (3) texture learning
+    bake: BakeConfig = field(default_factory=lambda: BakeConfig(resolution=512))  # (3) atlas
+    render: RenderStageConfig = field(default_factory=RenderStageConfig)  # (1, 4) Blender renders
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)     # (5)
+    eval: EvalStageConfig = field(default_factory=EvalStageConfig)       # (6)
+    report: ReportConfig = field(default_factory=ReportConfig)
 
-    @property
-    def finetune_synth(self) -> int:
-        return self.synth_crops if self.finetune_synth_crops is None else self.finetune_synth_crops
+    def resolved(self) -> "SelfSupConfig":
+        """A validated copy whose stage configs carry the run-wide settings (RUN_OWNED): what
+        the stages run, the cache keys hash and run_info records."""
+        c = copy.deepcopy(self)
+        c.pose = replace(c.pose, obj_ids=list(c.obj_ids), device=c.device, seed=c.seed, threads=c.threads,
+                         model=replace(c.pose.model, num_objects=len(c.obj_ids)))
+        c.texture = c.texture.with_run(c.device, c.seed, c.progress)
+        c.bake = replace(c.bake, progress=c.progress)
+        c.render = replace(c.render, threads=c.threads or 0)
+        return c.validate()
+
+    def finetune_pose(self, init_checkpoint: str) -> PoseTrainConfig:
+        """(5)'s training config: the pretraining's, with the fine-tuning budgets, from ``init_checkpoint``."""
+        from ..pose.config import fine_tune_config
+
+        ft = self.finetune
+        n = self.pose.num_synth if ft.synth_crops is None else ft.synth_crops
+        return fine_tune_config(replace(self.pose, minutes=ft.minutes, iterations=ft.iterations, num_synth=n),
+                                init_checkpoint)
 
     def validate(self, where: str = "config") -> "SelfSupConfig":
-        errs = []
-        if self.scheme not in SCHEMES:
-            errs.append(f"scheme: {self.scheme!r} not in {SCHEMES}")
-        if not self.obj_ids:
-            errs.append("obj_ids: at least one object is needed")
-        if len(set(self.obj_ids)) != len(self.obj_ids):
-            errs.append(f"obj_ids: duplicates in {self.obj_ids}")
-        if not self.train_images:
-            errs.append("train_images: empty")
-        if not self.test_images:
-            errs.append("test_images: empty")
-        overlap = sorted(set(self.train_images) & set(self.test_images))
-        if overlap:
-            errs.append(f"train_images and test_images overlap: {overlap[:10]}")
-        if self.loops < 1:
-            errs.append(f"loops: must be >= 1, got {self.loops}")
-        if self.threads is not None and self.threads < 1:
-            errs.append(f"threads: must be >= 1, got {self.threads}")
-        if self.pose_mode not in ("pnp", "head", "hybrid"):
-            errs.append(f"pose_mode: {self.pose_mode!r} not in pnp, head, hybrid")
-        if self.views not in ("sphere", "upper"):
-            errs.append(f"views: {self.views!r} not in sphere, upper")
-        if self.input_size % 32:
-            errs.append(f"input_size: must be a multiple of 32, got {self.input_size}")
-        if self.pose_model is None and self.synth_crops < 1:
-            errs.append("synth_crops: must be >= 1 to pretrain (or give pose_model)")
-        if self.pretrain_renders < 0:
-            errs.append(f"pretrain_renders: must be >= 0, got {self.pretrain_renders}")
-        lo, hi = self.render_occluders
-        if not 0 <= lo <= hi <= 8:
-            errs.append(f"render_occluders: need 0 <= lo <= hi <= 8, got {list(self.render_occluders)}")
-        lo, hi = self.render_emission
-        if not 0.0 <= lo <= hi <= 1.0:
-            errs.append(f"render_emission: need 0 <= lo <= hi <= 1, got {list(self.render_emission)}")
-        if self.depth_calibration_min_images < 1:
-            errs.append(f"depth_calibration_min_images: must be >= 1, got {self.depth_calibration_min_images}")
-        if self.renders < 1 and self.scheme != "pseudo":
-            errs.append(f"renders: must be >= 1, got {self.renders}")
+        errs = _errors(self)
         if errs:
             raise ConfigError(f"{where}: invalid self-supervision config:\n  - " + "\n  - ".join(errs))
         return self
 
 
-_FIELDS = {f.name: f for f in dataclasses.fields(SelfSupConfig)}
-_REQUIRED = [n for n, f in _FIELDS.items()
-             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-_HINTS = typing.get_type_hints(SelfSupConfig)
+def _errors(c: SelfSupConfig) -> list[str]:
+    errs = []
+    if c.scheme not in SCHEMES:
+        errs.append(f"scheme: {c.scheme!r} not in {SCHEMES}")
+    if not c.obj_ids:
+        errs.append("obj_ids: at least one object is needed")
+    if len(set(c.obj_ids)) != len(c.obj_ids):
+        errs.append(f"obj_ids: duplicates in {c.obj_ids}")
+    for name in ("train_images", "test_images"):
+        if not getattr(c, name):
+            errs.append(f"{name}: empty")
+    overlap = sorted(set(c.train_images) & set(c.test_images))
+    if overlap:
+        errs.append(f"train_images and test_images overlap: {overlap[:10]}")
+    if c.loops < 1:
+        errs.append(f"loops: must be >= 1, got {c.loops}")
+    if c.threads is not None and c.threads < 1:
+        errs.append(f"threads: must be >= 1, got {c.threads}")
+    if c.predict.pose_mode not in POSE_MODES:
+        errs.append(f"predict.pose_mode: {c.predict.pose_mode!r} not in {', '.join(POSE_MODES)}")
+    if c.predict.pose_mode != "pnp" and not c.pose.model.patch_pnp and c.pose_model is None:
+        errs.append(f"predict.pose_mode {c.predict.pose_mode!r} needs pose.model.patch_pnp: true")
+    if c.pose.views not in ("sphere", "upper"):
+        errs.append(f"pose.views: {c.pose.views!r} not in sphere, upper")
+    if c.pose_model is None and c.pose.num_synth < 1:
+        errs.append("pose.num_synth: must be >= 1 to pretrain (or give pose_model)")
+    r = c.render
+    if r.cad_frames < 0:
+        errs.append(f"render.cad_frames: must be >= 0, got {r.cad_frames}")
+    if r.frames < 1 and c.scheme != "pseudo":
+        errs.append(f"render.frames: must be >= 1, got {r.frames}")
+    if not 0 <= r.occluders[0] <= r.occluders[1] <= 8:
+        errs.append(f"render.occluders: need 0 <= lo <= hi <= 8, got {list(r.occluders)}")
+    if not 0.0 <= r.emission[0] <= r.emission[1] <= 1.0:
+        errs.append(f"render.emission: need 0 <= lo <= hi <= 1, got {list(r.emission)}")
+    try:  # Cycles settings, crops and recipe as a render job checks them, before any work
+        JobSpec(objects=[ObjectSpec("model.ply", 1)], out_dir=".", crop=r.crop, render=r.settings(),
+                recipe=RecipeSpec(name=r.recipe, images=r.backgrounds)).validate(check_files=False)
+    except JobError as e:  # its messages name the job's keys: say the loop's
+        for line in str(e).splitlines()[1:]:
+            msg = line.strip()[2:].replace("recipe.name", "recipe").replace("recipe.images", "backgrounds")
+            errs.append(msg if msg.startswith("render.") else f"render.{msg}")
+    if c.eval.calibration_min_images < 1:
+        errs.append(f"eval.calibration_min_images: must be >= 1, got {c.eval.calibration_min_images}")
+    return errs
 
 
-def _coerce(name: str, v: Any, base: Path, where: str) -> Any:
-    """Check/convert one value against the field's annotation (clear error naming the key)."""
-    from ..eval.cli import parse_id_list
-
-    hint = _HINTS[name]
-    is_union = typing.get_origin(hint) in (typing.Union, types.UnionType)
-    args = typing.get_args(hint) if is_union else ()
-    optional = type(None) in args
-    if v is None:
-        if optional:
-            return None
-        raise ConfigError(f"{where}: {name}: may not be null")
-    core = [a for a in args if a is not type(None)] if is_union else [hint]
-    t = core[0] if len(core) == 1 else hint
-    origin = typing.get_origin(t)
-    try:
-        if origin is list:  # id lists: [1, 5], "1,5" or a file of ids (relative to the config file)
-            if isinstance(v, str):
-                p = Path(v)
-                p = p if p.is_absolute() else base / p
-                return parse_id_list(str(p) if p.is_file() else v)
-            if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int) for x in v):
-                raise TypeError("expected a list of integer ids")
-            return [int(x) for x in v]
-        if origin is tuple:
-            if not isinstance(v, (list, tuple)) or len(v) != 2:
-                raise TypeError("expected a [lo, hi] pair")
-            if typing.get_args(t)[0] is int:
-                if any(isinstance(x, bool) or not isinstance(x, int) for x in v):
-                    raise TypeError("expected a [lo, hi] pair of integers")
-                return (int(v[0]), int(v[1]))
-            return (float(v[0]), float(v[1]))
-        if t is bool:
-            if not isinstance(v, bool):
-                raise TypeError("expected true or false")
-            return v
-        if t is int:
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise TypeError("expected an integer")
-            return v
-        if t is float:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise TypeError("expected a number")
-            return float(v)
-        if t is str:
-            if not isinstance(v, str):
-                raise TypeError("expected a string")
-            return v
-    except (TypeError, DataError) as e:
-        raise ConfigError(f"{where}: {name}: {e} (got {v!r})") from None
-    return v
-
-
-_PATH_KEYS = ("dataset", "out", "pose_model", "backgrounds")
+#: keys of the stage configs that the run sets from its own (top-level) keys
+RUN_OWNED = {
+    **{f"pose.{k}": f"set by the run's top-level {k}" for k in ("obj_ids", "device", "seed", "threads")},
+    "pose.model.num_objects": "one head per object of obj_ids",
+    "pose.fine_tune": "fine-tuning is stage (5): finetune.*",
+    "pose.init_checkpoint": "the pretrained model is pose_model (or stage (1)'s)",
+    **{f"texture.{s}.{k}": f"set by the run's top-level {k}" for s in ("pretrain", "train")
+       for k in ("device", "seed", "progress")},
+    "bake.progress": "set by the run's top-level progress",
+    "render.threads": "set by the run's top-level threads",
+    "render.crop.enabled": "the loop renders zoomed crops",
+    "render.crop.target": "the loop renders one object",
+}
+#: keys that hold paths (relative to a config file's folder)
+PATH_KEYS = ("dataset", "out", "pose_model", "render.backgrounds", "pose.augment.background_dir",
+             "texture.train.vgg19_weights")
+#: keys of the flat config of earlier versions, and where they live now
+RENAMED = {
+    "box_seed": "predict.box_seed", "pose_mode": "predict.pose_mode", "input_size": "pose.model.input_size",
+    "width": "pose.model.width", "patch_pnp": "pose.model.patch_pnp", "synth_crops": "pose.num_synth",
+    "views": "pose.views", "depth_mm": "pose.depth_mm", "pretrain_renders": "render.cad_frames",
+    "pretrain_minutes": "pose.minutes", "pretrain_iterations": "pose.iterations", "batch_size": "pose.batch_size",
+    "texture_pretrain_iters": "texture.pretrain.iters", "texture_iters": "texture.train.iters",
+    "texture_crop_size": "texture.crop_size", "texture_batch_images": "texture.train.batch_images",
+    "texture_width": "texture.pretrain.field.geo_width and .head_width", "use_adv": "texture.train.use_adv",
+    "use_reg": "texture.train.use_reg", "bake_resolution": "bake.resolution", "renders": "render.frames",
+    "render_size": "render.crop.size", "render_pad": "render.crop.pad_scale", "render_samples": "render.samples",
+    "render_denoise": "render.denoise", "render_device": "render.device", "recipe": "render.recipe",
+    "backgrounds": "render.backgrounds", "render_rot_deg": "render.rot_deg",
+    "render_lateral_mm": "render.lateral_mm", "render_depth_frac": "render.depth_frac",
+    "render_occluders": "render.occluders", "render_emission": "render.emission",
+    "finetune_minutes": "finetune.minutes", "finetune_iterations": "finetune.iterations",
+    "finetune_crops_per_instance": "pose.crops_per_instance", "finetune_synth_crops": "finetune.synth_crops",
+    "finetune_cad_renders": "finetune.cad_renders", "pseudo_evals": "pseudo.max_evals",
+    "pseudo_scale": "pseudo.scale", "depth_calibration": "eval.depth_calibration",
+    "depth_calibration_min_images": "eval.calibration_min_images", "overlay_frames": "report.overlay_frames",
+}
 
 
 def config_from_dict(d: dict, where: str = "config", base_dir: str | Path = ".") -> SelfSupConfig:
-    """Typed, validated config from a plain mapping; unknown keys and wrong types are errors.
-    Relative paths are resolved against ``base_dir`` (the config file's folder)."""
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: a config is a mapping of keys to values, got {type(d).__name__}")
-    unknown = sorted(set(d) - set(_FIELDS))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(_FIELDS)}")
-    missing = [k for k in _REQUIRED if k not in d]
-    if missing:
-        raise ConfigError(f"{where}: missing required key(s) {missing}")
-    base = Path(base_dir)
-    kw = {k: _coerce(k, v, base, where) for k, v in d.items()}
-    for k in _PATH_KEYS:
-        if isinstance(kw.get(k), str):
-            p = Path(kw[k]).expanduser()
-            kw[k] = str(p if p.is_absolute() else (base / p))
-    return SelfSupConfig(**kw).validate(where)
+    """Typed, validated config from a (nested or dotted) mapping; unknown keys, wrong types and keys
+    the run sets itself are errors. Relative paths are resolved against ``base_dir``."""
+    if isinstance(d, dict):
+        old = sorted(k for k in d if k in RENAMED)
+        if old:
+            raise ConfigError(f"{where}: key(s) of the earlier flat config: "
+                              + ", ".join(f"{k} is now {RENAMED[k]}" for k in old))
+    base = Path(base_dir).expanduser().resolve()
+    return from_dict(SelfSupConfig, d, where, base, RUN_OWNED, PATH_KEYS).validate(where)
 
 
-def load_config(path: str | Path) -> SelfSupConfig:
-    """Read a JSON or YAML config (``texpose run CONFIG``)."""
+def load_config(path: str | Path, overrides: dict | None = None) -> SelfSupConfig:
+    """Read a JSON or YAML config (``texpose run CONFIG``), with ``--set`` overrides on top."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
+    d = load_mapping(path)
+    if overrides:
+        from ..config import expand_dotted
 
-        try:
-            d = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: malformed YAML: {e}") from None
-    elif path.suffix.lower() == ".json":
-        d = read_json(path)
-    else:
-        raise ConfigError(f"{path}: a config must be .json, .yaml or .yml")
+        d = merge(expand_dotted(d, str(path)) if isinstance(d, dict) else d, overrides)
     return config_from_dict(d, where=str(path), base_dir=path.parent.resolve())

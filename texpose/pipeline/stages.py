@@ -1,139 +1,421 @@
-"""Stage caching: each stage owns OUT/<stage>/ and, when it finished, a done marker
-(``.done.json``) holding the hash of its key (its config + the hashes of its inputs).
+"""The stages of the self-supervision loop (paper sections 3.2 and 4), each cached in OUT/<stage>/.
 
-* marker present with the same hash: the stage is skipped and its recorded result returned;
-* folder started with another key (``.started.json`` differs) or a stale marker: the folder is
-  wiped and the stage re-run from scratch;
-* folder started with the same key but no marker (a killed run): the stage runs again in
-  the same folder, so stages that checkpoint (pose training, texture learning, Blender
-  shards) resume where they stopped.
-
-Every run's wall time goes into OUT/timings.json.
+Every function takes the :class:`Run` and the :class:`Done` records of the stages it reads,
+and returns its own :class:`Done`. A stage's key is its resolved stage config
+(:func:`~texpose.pipeline.cache.config_key`: the sub-config, or the job / training config built
+from it) plus the hashes of the stages it reads, so a change re-runs exactly what depends on it.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
-import shutil
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
-from ..data.io import read_json, write_json
-from ..runinfo import to_jsonable
+import numpy as np
+
+from ..data.bop import BopDataset, GTPose, write_scene_gt
+from ..data.io import DataError, read_mask, write_image
+from ..data.results import PoseEstimate, read_results, write_results
+from ..runinfo import to_jsonable, write_run_info
+from .cache import StageRunner, config_key, file_hash, key_hash
+from .config import SelfSupConfig
 
 log = logging.getLogger(__name__)
 
-DONE = ".done.json"
-STARTED = ".started.json"
 
+@dataclass(frozen=True)
+class Done:
+    """A finished (or skipped) stage: its recorded result and the hash of its key."""
 
-def key_hash(key: Any) -> str:
-    """Stable hash of a JSON-able key."""
-    s = json.dumps(to_jsonable(key), sort_keys=True, default=str)
-    return hashlib.sha256(s.encode()).hexdigest()[:16]
-
-
-def file_hash(path: str | Path) -> str:
-    """Content hash of a file (inputs given from outside, e.g. a checkpoint)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
-@dataclass
-class StageRecord:
-    name: str
-    hash: str
     result: Any
-    wall_s: float
-    skipped: bool
+    hash: str
 
 
 @dataclass
-class StageRunner:
-    """Runs named stages under ``out`` with caching; records timings and what ran."""
+class Run:
+    """What every stage of one run shares: the resolved config, the dataset and the cache."""
 
-    out: Path
-    records: list[StageRecord] = field(default_factory=list)
-
-    def __post_init__(self):
-        self.out = Path(self.out)
-
-    def stage_dir(self, name: str) -> Path:
-        return self.out / name
-
-    def is_current(self, name: str, key: Any) -> bool:
-        m = self.stage_dir(name) / DONE
-        if not m.is_file():
-            return False
-        try:
-            return read_json(m).get("hash") == key_hash(key)
-        except Exception:
-            return False
-
-    def run(self, name: str, key: Any, fn: Callable[[Path], Any]) -> Any:
-        """``fn(stage_dir) -> JSON-able result``, unless the stage is current."""
-        d = self.stage_dir(name)
-        h = key_hash(key)
-        marker = d / DONE
-        if marker.is_file():
-            try:
-                rec = read_json(marker)
-            except Exception:
-                rec = {}
-            if rec.get("hash") == h:
-                log.info("stage %s: current (hash %s), skipped", name, h)
-                self.records.append(StageRecord(name, h, rec.get("result"), rec.get("wall_s", 0.0), True))
-                self._timing(name, rec.get("wall_s", 0.0), True)
-                return rec.get("result")
-        started = d / STARTED
-        resumed = False
-        if d.exists():
-            prev = None
-            if started.is_file():
-                try:
-                    prev = read_json(started).get("hash")
-                except Exception:
-                    prev = None
-            if prev != h:  # another config's (or a finished stale) outputs: start over
-                log.info("stage %s: config changed (%s -> %s), re-running from scratch", name, prev, h)
-                shutil.rmtree(d)
-            else:  # a killed (or stale-marker) run of the same key: resume in place
-                resumed = True
-                if marker.is_file():
-                    marker.unlink()
-        d.mkdir(parents=True, exist_ok=True)
-        write_json(started, {"hash": h, "key": to_jsonable(key)})
-        log.info("stage %s: running (hash %s)", name, h)
-        t0 = time.perf_counter()
-        result = to_jsonable(fn(d))
-        wall = time.perf_counter() - t0
-        write_json(marker, {"hash": h, "key": to_jsonable(key), "result": result, "wall_s": wall,
-                            "resumed": resumed, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
-        self.records.append(StageRecord(name, h, result, wall, False))
-        self._timing(name, wall, False, resumed)
-        return result
-
-    def _timing(self, name: str, wall: float, skipped: bool, resumed: bool = False) -> None:
-        """OUT/timings.json: wall time of the run that finished the stage (a resumed stage: only the
-        part after the resume, flagged ``resumed``)."""
-        p = self.out / "timings.json"
-        t = read_json(p) if p.is_file() else {}
-        prev = t.get(name, {})
-        t[name] = {"wall_s": round(float(wall), 2), "last_run": "skipped" if skipped else "ran",
-                   "runs": int(prev.get("runs", 0)) + (0 if skipped else 1),
-                   "resumed": bool(prev.get("resumed", False)) if skipped else resumed}
-        write_json(p, t)
+    cfg: SelfSupConfig
+    ds: BopDataset
+    runner: StageRunner
 
     @property
-    def ran(self) -> list[str]:
-        return [r.name for r in self.records if not r.skipped]
+    def base(self) -> dict:
+        """The run-wide part of every stage's key."""
+        c = self.cfg
+        return {"dataset": str(Path(c.dataset).resolve()), "scene_id": c.scene_id, "split": c.split,
+                "obj_ids": list(c.obj_ids), "seed": c.seed, "device": c.device}
 
-    @property
-    def skipped(self) -> list[str]:
-        return [r.name for r in self.records if r.skipped]
+    def stage(self, name: str, key: dict, fn: Callable[[Path], Any]) -> Done:
+        """Run ``fn(stage_dir)`` unless current; its run_info records the key and the resolved tree."""
+        def wrapped(d: Path):
+            write_run_info(d, name.replace("/", "_"), {"stage": name, "key": key, "config": to_jsonable(self.cfg)},
+                           self.cfg.seed)
+            return fn(d)
+        return Done(self.runner.run(name, key, wrapped), key_hash(key))
+
+    def dir(self, name: str) -> Path:
+        return self.runner.stage_dir(name)
+
+
+# ---------------------------------------------------------------- (1) pretraining
+def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
+    """Blender views of the CAD model with its own colours for pretraining (the paper's synthetic
+    data): random views over the upper hemisphere at the LM-O distances; camera, crops, recipe and
+    render settings as the loop's own renders (:func:`render_job`)."""
+    from ..render.spec import MaterialSpec, ObjectSpec, PoseSource, RandomViews
+
+    lo = -10.0 if cfg.pose.views == "upper" else -89.0
+    views = RandomViews(distance_mm=tuple(cfg.pose.depth_mm), elevation_deg=(lo, 89.0), inplane_deg=(-45.0, 45.0))
+    return replace(render_job(cfg, ds, oid, str(ds.model_path(oid)), None, 0, d),
+                   objects=[ObjectSpec(path=str(ds.model_path(oid)), obj_id=oid, material=MaterialSpec(kind="mesh"))],
+                   num_frames=cfg.render.cad_frames, seed=cfg.seed + 500 + oid,
+                   pose=PoseSource(kind="random", random=views))
+
+
+def cad_renders(run: Run) -> dict[int, Done]:
+    """Per object, the CAD renders for pretraining (none with a given model or cad_frames 0)."""
+    cfg, out = run.cfg, {}
+    if cfg.pose_model or cfg.render.cad_frames == 0:
+        return out
+    for oid in cfg.obj_ids:
+        name = f"cad_render/obj_{oid:06d}"
+        job = cad_render_job(cfg, run.ds, oid, run.dir(name))
+        out[oid] = run.stage(name, {**run.base, "job": config_key(job)}, lambda d, job=job: render(cfg, job))
+    return out
+
+
+def pretrain(run: Run, cad: dict[int, Done]) -> Done:
+    """(1) f_theta on the CAD renders and ray-cast crops of the CAD models, or the given model."""
+    cfg = run.cfg
+    if cfg.pose_model:
+        key = {**run.base, "pose_model": str(Path(cfg.pose_model).resolve()), "sha": file_hash(cfg.pose_model)}
+        return run.stage("pretrain", key, lambda d: given_model(cfg))
+    key = {**run.base, "pose": config_key(cfg.pose), "cad_renders": [cad[o].hash for o in sorted(cad)]}
+    return run.stage("pretrain", key, lambda d: train(cfg, run.ds, cfg.pose, d, _chunks(cad)))
+
+
+def train(cfg: SelfSupConfig, ds: BopDataset, tc, d: Path, chunks: list[str], pretrain: dict | None = None,
+          data_root: Path | None = None, split: str = "train_pbr", scenes: list[int] | None = None) -> dict:
+    """Train ``tc`` (pretraining or a fine-tune) on ray-cast crops and a BOP dataset: the rendered
+    ``chunks`` linked as train_pbr scenes, or ``data_root``/``split``/``scenes``. A fine-tune reuses
+    the pretraining's ray-cast crops when they are the same set."""
+    from ..pose.run import synth_cache_name, train_pose
+    from ..pose.train import load_checkpoint
+
+    if chunks:
+        data_root, scenes = _render_dataset(chunks, d / "data")
+    if pretrain and tc.num_synth > 0:
+        name = synth_cache_name(load_checkpoint(tc.init_checkpoint)["model_config"]["input_size"], tc)
+        src = Path(pretrain.get("synth_cache") or "")
+        if src.name == name and src.is_file() and not (d / name).exists():
+            _link(src, d / name)
+    ck = train_pose(tc, ds.root, d, data_root, split, scenes, resume=True, progress=cfg.progress)
+    return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
+
+
+def given_model(cfg: SelfSupConfig) -> dict:
+    from ..pose.train import load_checkpoint
+
+    ck = load_checkpoint(cfg.pose_model)
+    if list(ck["obj_ids"]) != list(cfg.obj_ids):
+        raise DataError(f"{cfg.pose_model}: the checkpoint knows objects {ck['obj_ids']}, the run asks for "
+                        f"{list(cfg.obj_ids)} (same ids in the same order)")
+    # the ray-cast crops it was trained on, when they lie beside it (a pretrain/ folder of this pipeline)
+    cache = next(Path(cfg.pose_model).resolve().parent.glob("synth_crops_*.npz"), None)
+    return {"checkpoint": str(Path(cfg.pose_model).resolve()), "synth_cache": str(cache or ""), "given": True}
+
+
+# ---------------------------------------------------------------- (2) labels of the train images
+def labels(run: Run, loop: int, model: Done) -> Done:
+    """(2) Poses and masks of the train images: predicted by the model (scheme 'gt': the GT)."""
+    cfg, name = run.cfg, f"loop{loop}/labels"
+    if cfg.scheme == "gt":
+        key = {**run.base, "scheme": "gt", "train_images": sorted(cfg.train_images)}
+        return run.stage(name, key, lambda d: gt_labels(cfg, run.ds, d))
+    key = {**run.base, "model": model.hash, "predict": config_key(cfg.predict),
+           "train_images": sorted(cfg.train_images)}
+    return run.stage(name, key, lambda d: predicted_labels(cfg, run.ds, model.result["checkpoint"], d))
+
+
+def write_labels(d: Path, sid: int, per_obj: dict[int, list[tuple[int, np.ndarray, float, np.ndarray]]],
+                 source: str) -> dict:
+    """Per object: OBJ/poses.csv (BOP results) and OBJ/masks/{im:06d}.png."""
+    out = {}
+    for oid, items in per_obj.items():
+        od = d / f"obj_{oid:06d}"
+        ests = []
+        for im, T, score, mask in items:
+            if not mask.any():
+                log.warning("object %d image %d: empty mask, image dropped", oid, im)
+                continue
+            write_image(od / "masks" / f"{im:06d}.png", mask.astype(np.uint8) * 255)
+            ests.append(PoseEstimate(sid, im, oid, float(score), T))
+        write_results(od / "poses.csv", ests)
+        out[str(oid)] = {"poses": str(od / "poses.csv"), "masks": str(od / "masks"), "n": len(ests),
+                         "im_ids": sorted(e.im_id for e in ests)}
+    return {"source": source, "per_object": out}
+
+
+def predict(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, ims: list[int], out: Path) -> Path:
+    """The model's results CSV (and masks) on these images, from the jittered GT amodal boxes that
+    every method gets; nothing else of the labels is read."""
+    from ..pose.predict import predict_dataset
+
+    return predict_dataset(checkpoint, ds, [cfg.scene_id], out, cfg.split, None, list(ims), list(cfg.obj_ids),
+                           cfg.predict.box_seed, cfg.device, cfg.predict.pose_mode, progress=cfg.progress)
+
+
+def predicted_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+    """The best-scoring prediction per train image and object, with its predicted visible mask."""
+    from ..pose.predict import estimates_with_boxes
+
+    path = predict(cfg, ds, checkpoint, cfg.train_images, d / "pred")
+    best: dict[tuple[int, int], tuple] = {}
+    for e, _, mask_file in estimates_with_boxes(path, d / "pred" / f"{cfg.scene_id:06d}" / "mask_visib_index.json"):
+        key = (e.im_id, e.obj_id)
+        if key not in best or e.score > best[key][2]:
+            best[key] = (e.im_id, e.T_m2c, e.score, read_mask(mask_file))
+    per_obj = {oid: [v for (im, o), v in sorted(best.items()) if o == oid] for oid in cfg.obj_ids}
+    res = write_labels(d, cfg.scene_id, per_obj, "predicted by f_theta (no labels read)")
+    res["results"] = str(path)
+    return res
+
+
+def gt_labels(cfg: SelfSupConfig, ds: BopDataset, d: Path) -> dict:
+    """UPPER BOUND ONLY (scheme 'gt'): ground-truth poses and z-buffered GT visible masks of the
+    train images. This is the only place ground truth feeds training."""
+    from ..data.gt_masks import compute_image_masks
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    H, W = ds.camera.height, ds.camera.width
+    casters: dict = {}
+    per_obj: dict[int, list] = {oid: [] for oid in cfg.obj_ids}
+    for im in cfg.train_images:
+        gts = scene.gt.get(im, [])
+        for g in gts:
+            if g.obj_id not in casters:
+                casters[g.obj_id] = MeshRaycaster(load_mesh(ds.model_path(g.obj_id)))
+        res = compute_image_masks(casters, [g.obj_id for g in gts], [g.T_m2c for g in gts],
+                                  scene.camera(im).cam_K, H, W)
+        for g, r in zip(gts, res):
+            if g.obj_id in per_obj and not any(x[0] == im for x in per_obj[g.obj_id]):
+                per_obj[g.obj_id].append((im, g.T_m2c, 1.0, r.mask_visib))
+    return write_labels(d, cfg.scene_id, per_obj, "GROUND TRUTH (upper bound; scheme 'gt')")
+
+
+def pseudo(run: Run, loop: int, lab: Done) -> Done:
+    """(2') Render-and-compare refinement of the predicted poses (silhouette IoU vs the predicted mask)."""
+    cfg = run.cfg
+    return run.stage(f"loop{loop}/pseudo", {"labels": lab.hash, "pseudo": config_key(cfg.pseudo)},
+                     lambda d: pseudo_labels(cfg, run.ds, lab.result, d))
+
+
+def pseudo_labels(cfg: SelfSupConfig, ds: BopDataset, labels: dict, d: Path) -> dict:
+    from tqdm import tqdm
+
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+    from .refine import refine_pose
+
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    per_obj, stats = {}, {}
+    for oid in cfg.obj_ids:
+        lab = labels["per_object"][str(oid)]
+        caster = MeshRaycaster(load_mesh(ds.model_path(oid)))
+        items, ious = [], []
+        for e in tqdm(read_results(lab["poses"]) if lab["n"] else [], desc=f"pseudo-refine obj {oid}",
+                      disable=not cfg.progress, leave=False):
+            m = read_mask(Path(lab["masks"]) / f"{e.im_id:06d}.png")
+            T, i0, i1 = refine_pose(caster, e.T_m2c, scene.camera(e.im_id).cam_K, m, cfg.pseudo)
+            items.append((e.im_id, T, e.score, m))
+            ious.append((i0, i1))
+        per_obj[oid] = items
+        a = np.array(ious).reshape(-1, 2)
+        stats[str(oid)] = {"iou_before": float(a[:, 0].mean()) if len(a) else None,
+                           "iou_after": float(a[:, 1].mean()) if len(a) else None}
+    res = write_labels(d, cfg.scene_id, per_obj, "pseudo poses: predictions refined by render-and-compare")
+    res["refine"] = stats
+    return res
+
+
+# ---------------------------------------------------------------- (3) texture + bake
+def texture(run: Run, loop: int, oid: int, lab: Done) -> Done:
+    """(3) The texture learned from the labels and baked into a textured mesh."""
+    from .learn_bake import BakeInputs, LearnBakeConfig, run_learn_bake
+
+    cfg, name = run.cfg, f"loop{loop}/texture/obj_{oid:06d}"
+    lo = lab.result["per_object"][str(oid)]
+    inp = BakeInputs(dataset=cfg.dataset, scene_id=cfg.scene_id, obj_id=oid, out=str(run.dir(name)),
+                     split=cfg.split, poses=lo["poses"], masks=lo["masks"])
+    lbc = LearnBakeConfig(texture=cfg.texture, bake=cfg.bake, device=cfg.device, seed=cfg.seed, resume=True)
+
+    def learn(d: Path) -> dict:
+        if lo["n"] == 0:
+            raise DataError(f"object {oid}: no train image with a pose and a non-empty mask to learn the texture from")
+        r = run_learn_bake(inp, lbc).report
+        return {"model": str(d / f"obj_{oid:06d}.ply"), "psnr_train_views_db": r.get("psnr_train_views_db"),
+                "n_views": r.get("n_views")}
+    return run.stage(name, {**run.base, "labels": lab.hash, "learn_bake": config_key({"inputs": inp, "config": lbc})},
+                     learn)
+
+
+# ---------------------------------------------------------------- (4) render
+def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_csv: str | None, loop: int, d: Path):
+    """N' views of ``model`` with its texture partly unlit, at poses matched to the labels."""
+    from ..render.spec import CameraSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RecipeSpec
+
+    r, scene, cam = cfg.render, ds.scene(cfg.scene_id, cfg.split), ds.camera
+    ims = sorted({e.im_id for e in read_results(poses_csv)}) if poses_csv else None
+    if cam is None:
+        raise DataError(f"{ds.root / 'camera.json'}: needed for the render resolution")
+    if not cam.has_K:
+        raise DataError(f"{ds.root / 'camera.json'}: needs fx, fy, cx, cy for the full-image render camera "
+                        f"(this dataset has a cam_K per image only)")
+    return JobSpec(
+        objects=[ObjectSpec(path=model, obj_id=oid, material=MaterialSpec(kind="texture", emission=tuple(r.emission)))],
+        out_dir=str(d / "bop"), num_frames=r.frames, seed=cfg.seed + 1000 * loop + oid, shards=1, workers=1,
+        split="train_pbr",
+        pose=PoseSource(kind="match", scene_gt=poses_csv, scene_camera=str(scene.path / "scene_camera.json"),
+                        im_ids=ims, rot_deg=r.rot_deg, lateral_mm=r.lateral_mm, depth_frac=r.depth_frac),
+        camera=CameraSpec(cam_K=cam.K.reshape(-1).tolist(), width=cam.width, height=cam.height),
+        crop=r.crop, recipe=RecipeSpec(name=r.recipe, images=r.backgrounds, params={"occluders": list(r.occluders)}),
+        render=r.settings())
+
+
+def render(cfg: SelfSupConfig, job) -> dict:
+    """Run a Blender job (:func:`render_job`, :func:`cad_render_job`); its chunks are BOP scenes."""
+    from ..render.runner import run_job
+
+    out = run_job(job, workers=1, threads=cfg.threads, progress=cfg.progress)
+    chunks = sorted(p for p in (Path(out) / job.split).iterdir() if p.is_dir())
+    return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": job.num_frames}
+
+
+def textured_renders(run: Run, loop: int, oid: int, tex: Done, lab: Done) -> Done:
+    """(4) N' Blender views of the baked model, poses matched to the labels (exact labels)."""
+    cfg, name = run.cfg, f"loop{loop}/render/obj_{oid:06d}"
+    job = render_job(cfg, run.ds, oid, tex.result["model"], lab.result["per_object"][str(oid)]["poses"], loop,
+                     run.dir(name))
+    key = {**run.base, "job": config_key(job), "texture": tex.hash, "labels": lab.hash}
+    return run.stage(name, key, lambda d: render(cfg, job))
+
+
+# ---------------------------------------------------------------- (5) fine-tune
+def _link(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.is_symlink() or dst.exists():
+        dst.unlink()
+    dst.symlink_to(Path(src).resolve())
+
+
+def _chunks(*renders: dict[int, Done]) -> list[str]:
+    """The rendered chunks (BOP scene folders) of render stages {obj_id: Done}."""
+    return [c for r in renders for oid in sorted(r) for c in r[oid].result["chunks"]]
+
+
+def _render_dataset(chunks: list[str], data: Path) -> tuple[Path, list[int]]:
+    """A BOP dataset root whose train_pbr scenes link the given rendered chunks, and their ids."""
+    for k, c in enumerate(chunks):
+        _link(Path(c), data / "train_pbr" / f"{k:06d}")
+    return data, list(range(len(chunks)))
+
+
+def finetune_on_renders(run: Run, loop: int, model: Done, pre: Done, renders: dict[int, Done],
+                        cad: dict[int, Done]) -> Done:
+    """(5) f_theta fine-tuned on the renders of the baked models (and the CAD renders, if asked)."""
+    cfg = run.cfg
+    tc = cfg.finetune_pose(model.result["checkpoint"])
+    key = {**run.base, "init": model.hash, "pose": config_key(tc), "finetune": config_key(cfg.finetune),
+           "renders": [renders[o].hash for o in sorted(renders)]}
+    use_cad = cad if cfg.finetune.cad_renders else {}
+    if use_cad:  # only when on: runs without it keep their cached fine-tuning
+        key["cad_renders"] = [cad[o].hash for o in sorted(cad)]
+    return run.stage(f"loop{loop}/finetune", key,
+                     lambda d: train(cfg, run.ds, tc, d, _chunks(renders, use_cad), pre.result))
+
+
+def finetune_on_pseudo(run: Run, loop: int, model: Done, pre: Done, ps: Done) -> Done:
+    """(5') f_theta fine-tuned on the real train crops with the pseudo poses as labels (no texture)."""
+    cfg = run.cfg
+    tc = cfg.finetune_pose(model.result["checkpoint"])
+    key = {**run.base, "init": model.hash, "pose": config_key(tc), "finetune": config_key(cfg.finetune),
+           "pseudo": ps.hash}
+
+    def fn(d: Path) -> dict:
+        root = pseudo_dataset(cfg, run.ds, ps.result, d / "data")
+        return train(cfg, run.ds, tc, d, [], pre.result, root, "pseudo", [cfg.scene_id])
+    return run.stage(f"loop{loop}/finetune", key, fn)
+
+
+def pseudo_dataset(cfg: SelfSupConfig, ds: BopDataset, pseudo: dict, root: Path) -> Path:
+    """A BOP dataset (split 'pseudo') of the train images whose scene_gt holds the pseudo poses and
+    whose mask_visib holds the predicted masks (links to the real images)."""
+    scene = ds.scene(cfg.scene_id, cfg.split)
+    sd = root / "pseudo" / f"{cfg.scene_id:06d}"
+    sd.mkdir(parents=True, exist_ok=True)
+    for name in ("rgb", "gray"):
+        if (scene.path / name).is_dir():
+            _link(scene.path / name, sd / name)
+    _link(scene.path / "scene_camera.json", sd / "scene_camera.json")
+    gts: dict[int, list[GTPose]] = {}
+    for oid in cfg.obj_ids:
+        lab = pseudo["per_object"][str(oid)]
+        for e in (read_results(lab["poses"]) if lab["n"] else []):
+            lst = gts.setdefault(e.im_id, [])
+            _link(Path(lab["masks"]) / f"{e.im_id:06d}.png", sd / "mask_visib" / f"{e.im_id:06d}_{len(lst):06d}.png")
+            lst.append(GTPose(oid, e.T_m2c))
+    if not gts:
+        raise DataError("pseudo labels: no instance to train on")
+    write_scene_gt(sd / "scene_gt.json", gts)
+    return root
+
+
+# ---------------------------------------------------------------- (6) evaluation
+def evaluation(run: Run, name: str, model: Done) -> Done:
+    """(6) The model's predictions on the test images, evaluated (and depth-calibrated)."""
+    from ..eval.evaluate import METRICS_VERSION
+
+    cfg = run.cfg
+    key = {**run.base, "model": model.hash, "test_images": sorted(cfg.test_images),
+           "predict": config_key(cfg.predict), "eval": config_key(cfg.eval), "metrics": METRICS_VERSION,
+           "calibration_images": sorted(cfg.train_images) if cfg.eval.depth_calibration else None}
+    return run.stage(f"eval/{name}", key, lambda d: evaluate(cfg, run.ds, model.result["checkpoint"], d))
+
+
+def evaluate(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+    """Predict on the test images and evaluate; with ``eval.depth_calibration`` also fit the model's
+    depth factor on the (unlabelled) train images and evaluate the test estimates scaled by it."""
+    from ..data.io import write_json
+    from ..eval.evaluate import EvalConfig, load_eval_points
+    from ..eval.evaluate import evaluate as score
+    from ..pose.calibrate import fit_depth_calibration
+    from ..pose.predict import estimates_with_boxes
+
+    def scored(ests: list[PoseEstimate], path: Path) -> dict:
+        rep = score(ds, ests, EvalConfig(split=cfg.split, scene_ids=[cfg.scene_id], im_ids=list(cfg.test_images),
+                                         obj_ids=list(cfg.obj_ids)))
+        curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
+        return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
+
+    path = predict(cfg, ds, checkpoint, cfg.test_images, d / "pred")
+    ests = read_results(path)
+    res = scored(ests, path)
+    write_json(d / "metrics.json", res["metrics"])
+    if cfg.eval.depth_calibration:
+        tr = predict(cfg, ds, checkpoint, cfg.train_images, d / "calib_pred")  # no labels read: boxes and images
+        pairs = [(e, box) for e, box, _ in
+                 estimates_with_boxes(tr, d / "calib_pred" / f"{cfg.scene_id:06d}" / "mask_visib_index.json")]
+        scene = ds.scene(cfg.scene_id, cfg.split)
+        cal = fit_depth_calibration(pairs, {oid: load_eval_points(ds, oid) for oid in cfg.obj_ids},
+                                    {im: scene.camera(im).cam_K for im in cfg.train_images},
+                                    cfg.eval.calibration_min_images)
+        cal.save(d / "calibration.json")
+        fixed, cal_path = cal.apply(ests), d / "pred" / "results_calibrated.csv"
+        write_results(cal_path, fixed)
+        res["calibrated"] = {**scored(fixed, cal_path), "calibration": cal.to_json()}
+        write_json(d / "metrics_calibrated.json", res["calibrated"]["metrics"])
+    return res

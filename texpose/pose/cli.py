@@ -3,15 +3,10 @@ from __future__ import annotations
 
 import argparse
 
+from ..config import default_of
 from ..data.bop import BopDataset
-from ..data.io import DataError
+from ..data.io import DataError, parse_id_list
 from .config import AugmentConfig, PoseModelConfig, PoseTrainConfig, fine_tune_config
-
-
-def _ids(text: str | None) -> list[int] | None:
-    from ..eval.cli import parse_id_list
-
-    return parse_id_list(text)
 
 
 def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
@@ -24,22 +19,27 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--train-dataset", help="BOP dataset with GT to crop from (default: none, ray-cast crops only)")
     t.add_argument("--train-split", default="train_pbr")
     t.add_argument("--train-scenes", help="scene ids of --train-dataset; default: all of the split")
-    t.add_argument("--crops-per-instance", type=int, default=2)
+    t.add_argument("--crops-per-instance", type=int, default=default_of(PoseTrainConfig, "crops_per_instance"))
     t.add_argument("--synth-crops", type=int, default=None,
-                   help="ray-cast crops per object (CAD colours, random backgrounds); default 2000 without "
-                        "--train-dataset, 0 with it")
-    t.add_argument("--views", choices=["sphere", "upper"], default="sphere",
+                   help=f"ray-cast crops per object (CAD colours, random backgrounds); default "
+                        f"{default_of(PoseTrainConfig, 'num_synth')} without --train-dataset, 0 with it")
+    t.add_argument("--views", choices=["sphere", "upper"], default=default_of(PoseTrainConfig, "views"),
                    help="rotations of the ray-cast crops: uniform, or camera above the model's xy plane "
                         "(LineMOD/BOP PBR convention, model +z up)")
-    t.add_argument("--depth-mm", default="550,1250", help="object distance range of the ray-cast crops, mm")
-    t.add_argument("--input-size", type=int, default=64, help="crop side (multiple of 32); maps are half of it")
-    t.add_argument("--width", type=int, default=32, help="first-stage channels (ResNet-18 = 64)")
+    t.add_argument("--depth-mm", default=",".join(f"{x:g}" for x in default_of(PoseTrainConfig, "depth_mm")),
+                   help="object distance range of the ray-cast crops, mm")
+    t.add_argument("--input-size", type=int, default=default_of(PoseModelConfig, "input_size"),
+                   help="crop side (multiple of 32); maps are half of it")
+    t.add_argument("--width", type=int, default=default_of(PoseModelConfig, "width"),
+                   help="first-stage channels (ResNet-18 = 64)")
     t.add_argument("--patch-pnp", action="store_true", help="also train the Patch-PnP head (needed for "
                    "predict --pose head|hybrid); PnP on the dense maps stays the default")
     t.add_argument("--minutes", type=float, help="wall-clock budget; the cosine anneal ends exactly there")
-    t.add_argument("--iterations", type=int, default=20000, help="iteration budget when --minutes is not given")
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=None, help="default 1e-3 (1e-4 with --fine-tune)")
+    t.add_argument("--iterations", type=int, default=default_of(PoseTrainConfig, "iterations"),
+                   help="iteration budget when --minutes is not given")
+    t.add_argument("--batch-size", type=int, default=default_of(PoseTrainConfig, "batch_size"))
+    t.add_argument("--lr", type=float, default=None,
+                   help=f"default {default_of(PoseTrainConfig, 'lr'):g} (1e-4 with --fine-tune)")
     t.add_argument("--fine-tune", metavar="CKPT", help="start from this checkpoint: lr 1e-4, batch-norm frozen")
     t.add_argument("--backgrounds", help="folder of background images (default: procedural backgrounds)")
     t.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -75,10 +75,10 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
 
 def run_train_pose(args) -> int:
     from ..runinfo import set_threads
-    from .run import synth_config_for, train_pose
+    from .run import train_pose
 
     ds = BopDataset(args.dataset)
-    obj_ids = _ids(args.obj_ids)
+    obj_ids = parse_id_list(args.obj_ids)
     if not obj_ids:
         raise DataError("--obj-ids is empty")
     try:
@@ -89,16 +89,17 @@ def run_train_pose(args) -> int:
     set_threads(args.threads)
     model = PoseModelConfig(input_size=args.input_size, width=args.width, num_objects=len(obj_ids),
                             patch_pnp=args.patch_pnp)
-    n_synth = args.synth_crops if args.synth_crops is not None else (0 if args.train_dataset else 2000)
+    n_synth = args.synth_crops if args.synth_crops is not None else \
+        (0 if args.train_dataset else default_of(PoseTrainConfig, "num_synth"))
     cfg = PoseTrainConfig(obj_ids=obj_ids, model=model, augment=AugmentConfig(background_dir=args.backgrounds),
                           batch_size=args.batch_size, iterations=args.iterations, minutes=args.minutes,
-                          device=args.device, seed=args.seed, threads=args.threads, num_synth=n_synth)
+                          device=args.device, seed=args.seed, threads=args.threads, num_synth=n_synth,
+                          views=args.views, depth_mm=depth, crops_per_instance=args.crops_per_instance)
     if args.fine_tune:
         cfg = fine_tune_config(cfg, args.fine_tune)
     if args.lr is not None:
         cfg.lr = args.lr
-    ck = train_pose(cfg, ds.root, args.out, synth_config_for(ds, views=args.views, depth_mm=depth),
-                    args.train_dataset, args.train_split, _ids(args.train_scenes), args.crops_per_instance,
+    ck = train_pose(cfg, ds.root, args.out, args.train_dataset, args.train_split, parse_id_list(args.train_scenes),
                     resume=not args.no_resume, progress=not args.quiet)
     print(f"wrote {ck}")
     return 0
@@ -113,8 +114,8 @@ def run_predict(args) -> int:
     ds = BopDataset(args.dataset)
     dets = read_detections(args.detections) if args.detections else None
     cal = DepthCalibration.load(args.depth_calibration) if args.depth_calibration else None
-    path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, _ids(args.images),
-                           _ids(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
+    path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, parse_id_list(args.images),
+                           parse_id_list(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
                            progress=not args.quiet, calibration=cal)
     write_run_info(args.out, "predict", vars(args) | {"func": None}, args.box_seed)
     print(f"wrote {path}")

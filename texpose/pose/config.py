@@ -73,7 +73,11 @@ class PoseTrainConfig:
     threads: int | None = None        # None: every core (texpose.runinfo.set_threads)
     log_every: int = 20
     checkpoint_every_s: float = 120.0
-    num_synth: int = 2000             # ray-cast crops per object when training on the CAD model alone
+    num_synth: int = 2000             # ray-cast crops per object (CAD colours, random backgrounds)
+    views: str = "sphere"             # rotations of the ray-cast crops: uniform, or "upper" (camera above the
+                                      # model's xy plane: LineMOD / BOP PBR convention, model +z up)
+    depth_mm: tuple[float, float] = (550.0, 1250.0)  # object distances of the ray-cast crops (LM-O range)
+    crops_per_instance: int = 2       # crops of each GT instance of a BOP training dataset
 
 
 def fine_tune_config(cfg: PoseTrainConfig, init_checkpoint: str) -> PoseTrainConfig:

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..data.bop import ModelInfo
-from ..eval.pose_metrics import symmetry_transforms
 from ..geometry.mesh import Mesh
+from ..geometry.symmetry import symmetry_transforms
 from .crops import NocsBox
 
 

@@ -37,12 +37,17 @@ def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
     return replace(cfg, **overrides)
 
 
-def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path, synth: SynthConfig | None = None,
+def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
+    """File name of the ray-cast crops of a training run in its folder (reused by a fine-tune)."""
+    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_s{cfg.seed}.npz"
+
+
+def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                train_dataset: str | Path | None = None, train_split: str = "train_pbr",
-               train_scenes: list[int] | None = None, crops_per_instance: int = 2, resume: bool = True,
-               progress: bool = True) -> Path:
+               train_scenes: list[int] | None = None, resume: bool = True, progress: bool = True) -> Path:
     """Train (or fine-tune, with cfg.init_checkpoint) on ``cfg.num_synth`` ray-cast crops per object
-    of ``dataset``'s CAD models (cached in OUT) plus crops of ``train_dataset``'s GT instances.
+    of ``dataset``'s CAD models (camera from the dataset, views and distances from ``cfg``; cached
+    in OUT) plus ``cfg.crops_per_instance`` crops of each GT instance of ``train_dataset``.
     Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint."""
     from .bop_source import bop_crops
     from .train import PoseTrainer, load_checkpoint
@@ -52,14 +57,14 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path, s
     if cfg.init_checkpoint:
         mc = dict(load_checkpoint(cfg.init_checkpoint)["model_config"])
         mc["blocks"] = tuple(mc["blocks"])
-        cfg.model = PoseModelConfig(**mc)
+        cfg = replace(cfg, model=PoseModelConfig(**mc))  # the caller's config stays as it was
     S = cfg.model.input_size
     objs, casters = load_objects(ds, list(cfg.obj_ids))
-    synth = synth or synth_config_for(ds)
+    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm))
     rng = np.random.default_rng(cfg.seed)
     banks = []
     if cfg.num_synth > 0:
-        cache = out / f"synth_crops_{S}_{cfg.num_synth}_{synth.views}_s{cfg.seed}.npz"
+        cache = out / synth_cache_name(S, cfg)
         if resume and cache.is_file():
             banks.append(CropBank.load(cache))
         else:
@@ -70,7 +75,7 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path, s
     if train_dataset is not None:
         tds = BopDataset(train_dataset)
         scenes = train_scenes or tds.scene_ids(train_split)
-        banks.append(bop_crops(tds, scenes, objs, casters, S, rng, train_split, crops_per_instance,
+        banks.append(bop_crops(tds, scenes, objs, casters, S, rng, train_split, cfg.crops_per_instance,
                                zoom_shift=cfg.zoom_shift, zoom_scale=cfg.zoom_scale, pad_scale=cfg.model.pad_scale,
                                progress=progress))
     if not banks:

@@ -2,7 +2,7 @@
 
     texpose render JOB.json|yaml [--shards N --workers N --device cuda]
     texpose render --models DIR --poses scene_gt.json --cameras scene_camera.json \
-                   --out DIR [--recipe black] [--width 640 --height 480]
+                   --out DIR [--images 3,8] [--recipe black] [--width 640 --height 480]
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from ..data.bop import read_camera, read_scene_gt
-from ..data.io import DataError
+from ..data.io import DataError, parse_id_list
 from .spec import (CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings, load_job)
 
 
@@ -23,7 +23,9 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--cameras", help="scene_camera.json with each image's cam_K (re-render mode)")
     p.add_argument("--out", help="output folder (overrides the job's out_dir)")
     p.add_argument("--recipe", default=None, help="scene recipe: black, plain, hdri, images, room")
-    p.add_argument("--images", default=None, help="background image folder (recipe images)")
+    p.add_argument("--images", default=None, help="re-render mode: image ids '3,8,17' or a file of them "
+                                                   "(default: every image of --poses)")
+    p.add_argument("--backgrounds", default=None, help="folder of background photos (recipe images)")
     p.add_argument("--camera-json", default=None, help="BOP camera.json for width/height (re-render mode)")
     p.add_argument("--width", type=int, default=None)
     p.add_argument("--height", type=int, default=None)
@@ -43,6 +45,9 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
 def job_from_args(a: argparse.Namespace) -> JobSpec:
     """The job described by the command line (a job file plus overrides, or re-render flags)."""
     if a.job:
+        if a.images:
+            raise DataError("texpose render: --images picks images of --poses (re-render mode); a job lists "
+                            "its own (pose.im_ids); background photos: --backgrounds")
         job = load_job(a.job, validate=False)
         if a.out:
             job.out_dir = str(Path(a.out).resolve())
@@ -72,14 +77,14 @@ def job_from_args(a: argparse.Namespace) -> JobSpec:
             W, H = ci.width, ci.height
         job = JobSpec(objects=objs, out_dir=str(Path(a.out).resolve()),
                       pose=PoseSource(kind="list", scene_gt=str(Path(a.poses).resolve()),
-                                      scene_camera=str(Path(a.cameras).resolve())),
+                                      scene_camera=str(Path(a.cameras).resolve()), im_ids=parse_id_list(a.images)),
                       camera=CameraSpec(width=a.width or W, height=a.height or H),
                       recipe=RecipeSpec(name=a.recipe or "black"), render=RenderSettings(),
                       split=a.split or "test")
     if a.recipe and a.job:
         job.recipe.name = a.recipe
-    if a.images:
-        job.recipe.images = str(Path(a.images).resolve())
+    if a.backgrounds:
+        job.recipe.images = str(Path(a.backgrounds).resolve())
     for k_arg, obj, attr in (("samples", job.render, "samples"), ("shards", job, "shards"),
                              ("workers", job, "workers"), ("device", job.render, "device"),
                              ("seed", job, "seed"), ("split", job, "split"), ("width", job.camera, "width"),

@@ -3,7 +3,6 @@ takes ~1 s per model here, and every shard process would otherwise repeat it."""
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 import numpy as np

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from ..data.io import DataError, read_json
+from ..config import ConfigError, from_dict, load_mapping
+from ..data.io import DataError
 
 RECIPES = ("black", "plain", "hdri", "images", "room")
 MATERIALS = ("mesh", "vertex", "texture", "pbr")
@@ -326,44 +327,9 @@ class _Errors:
 
 
 # ---------------------------------------------------------------- parsing
-def _from_dict(cls, d: Any, where: str):
-    """Build dataclass ``cls`` from a dict, rejecting unknown keys (typos)."""
-    if dataclasses.is_dataclass(d):
-        return d
-    if not isinstance(d, dict):
-        raise JobError(f"{where}: expected a mapping, got {type(d).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise JobError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
-    kw = {}
-    for k, v in d.items():
-        sub = _NESTED.get((cls, k))
-        if sub is not None and v is not None:
-            kw[k] = [_from_dict(sub, x, f"{where}.{k}[{i}]") for i, x in enumerate(v)] \
-                if k == "objects" else _from_dict(sub, v, f"{where}.{k}")
-        elif isinstance(v, list) and k in _TUPLE_FIELDS:
-            if len(v) != 2:
-                raise JobError(f"{where}.{k}: expected a [lo, hi] pair, got {v}")
-            kw[k] = (float(v[0]), float(v[1]))
-        else:
-            kw[k] = v
-    try:
-        return cls(**kw)
-    except TypeError as e:
-        raise JobError(f"{where}: {e}") from None
-
-
-_TUPLE_FIELDS = {"roughness", "metallic", "specular", "emission", "distance_mm", "elevation_deg",
-                 "azimuth_deg", "inplane_deg", "fx_range"}
-_NESTED = {(JobSpec, "objects"): ObjectSpec, (ObjectSpec, "material"): MaterialSpec,
-           (JobSpec, "pose"): PoseSource, (PoseSource, "random"): RandomViews,
-           (JobSpec, "camera"): CameraSpec, (JobSpec, "crop"): CropSpec,
-           (JobSpec, "recipe"): RecipeSpec, (JobSpec, "render"): RenderSettings}
-
-
 def job_from_dict(d: dict, base_dir: str | Path = ".", where: str = "job") -> JobSpec:
-    """Typed, validated-for-types job from a plain dict (see :func:`load_job`)."""
+    """Typed job from a plain (nested or dotted) mapping: unknown keys and wrong types are errors
+    (:func:`texpose.config.from_dict`); the values are checked by :meth:`JobSpec.validate`."""
     if not isinstance(d, dict):
         raise JobError(f"{where}: a job is a mapping, got {type(d).__name__}")
     for req in ("objects", "out_dir"):
@@ -371,24 +337,19 @@ def job_from_dict(d: dict, base_dir: str | Path = ".", where: str = "job") -> Jo
             raise JobError(f"{where}: missing required key {req!r}")
     d = dict(d)
     d.setdefault("base_dir", str(base_dir))
-    job = _from_dict(JobSpec, d, where)
-    return job
+    try:
+        return from_dict(JobSpec, d, where)
+    except ConfigError as e:
+        raise JobError(str(e)) from None
 
 
 def load_job(path: str | Path, validate: bool = True) -> JobSpec:
     """Read a job from JSON or YAML; relative paths are resolved against its folder."""
     path = Path(path)
-    if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-
-        if not path.is_file():
-            raise JobError(f"{path}: file not found")
-        try:
-            d = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise JobError(f"{path}: malformed YAML: {e}") from None
-    else:
-        d = read_json(path)
+    try:
+        d = load_mapping(path, "job")
+    except ConfigError as e:
+        raise JobError(str(e)) from None
     if isinstance(d, dict) and "base_dir" in d:
         base = Path(d["base_dir"])
         d["base_dir"] = str(base if base.is_absolute() else path.parent.resolve() / base)

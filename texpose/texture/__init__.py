@@ -5,7 +5,7 @@ losses, trainer, renders. Baking uses :func:`load_texture_field` and
 Names are resolved lazily so that ``texpose --help`` does not import torch."""
 import importlib
 
-_EXPORTS = {"FieldConfig": ".field", "TextureField": ".field", "load_texture_field": ".field",
+_EXPORTS = {"FieldConfig": ".config", "TextureField": ".field", "load_texture_field": ".field",
             "FieldFrame": ".frame"}
 __all__ = sorted(_EXPORTS)
 

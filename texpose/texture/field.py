@@ -23,7 +23,7 @@ Stable query API for baking::
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -31,49 +31,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .config import FieldConfig
 from .encoding import HashGrid
 from .frame import FieldFrame
-
-
-@dataclass
-class FieldConfig:
-    """Network sizes. Paper: geo 8x256 skip 4, heads 3x256, PE 10/4, codes 48/16."""
-
-    geo_depth: int = 8
-    geo_width: int = 128
-    geo_skip: int = 4
-    head_depth: int = 3
-    head_width: int = 128
-    xyz_freqs: int = 10
-    dir_freqs: int = 4
-    lighting_dim: int = 48
-    transient_dim: int = 16
-    beta_min: float = 0.05
-    # what the static head sees of x besides the geometry feature: 'pe' (the paper's
-    # NeRF positional encoding), 'hashgrid' (fast to train on CPU, see
-    # texpose.texture.encoding) or both
-    texture_encoding: str = "hashgrid"
-    grid_levels: int = 8
-    # PE frequencies of x the static head sees (None: all xyz_freqs, as the paper); with
-    # the hash grid holding the detail, a few low ones extrapolate smoothly without
-    # the high-frequency ringing short training leaves
-    static_pe_freqs: int | None = None
-    # the static head sees PE(d) as in the paper; off, the learned texture is view
-    # independent: with noisy poses the view input mostly fits per-image misalignment
-    static_view_dirs: bool = True
-    # where a CAD-hit ray takes its static colour: 'volume' (NeRF: the head at every
-    # sample, composited) or 'surface' (the head at the ray's CAD hit point, composited
-    # with the same frozen weights). 'surface' makes the colour a function on the
-    # surface, so a texture atlas holds exactly what the renders show
-    static_colour: str = "volume"
-    grid_features: int = 2
-    grid_log2_table: int = 17
-    grid_base_res: int = 16
-    grid_max_res: int = 512
-    # densities are softplus(raw) * density_scale (per field unit): the shell is only
-    # ~0.16 units thick, so a surface needs sigma ~30; the scale gets there in few steps
-    density_scale: float = 30.0
-    n_images: int = 0  # number of per-image codes (set by the texture trainer)
 
 
 class PositionalEncoding(nn.Module):

@@ -61,6 +61,17 @@ def render_view(field: TextureField, caster: MeshRaycaster, T_m2c: np.ndarray, c
     return FieldRender(rgb, mask, depth, gb.hit, gb.color)
 
 
+def field_radiance(field: TextureField, radiance: str = "render", lighting: str | int | None = None):
+    """The (points_m, view_dirs_m) -> RGB query of a field that a bake reads: ``render``, the static
+    branch volume-rendered along the view ray through each surface point (what the field's images
+    show, :func:`surface_radiance`); ``point``, the static head at the point only."""
+    if radiance == "render":
+        return lambda p, d: surface_radiance(field, p, d, lighting=lighting)
+    if radiance == "point":
+        return lambda p, d: field.query_static(p, d, lighting=lighting)
+    raise ValueError(f"radiance must be 'render' or 'point', got {radiance!r}")
+
+
 @torch.no_grad()
 def surface_radiance(field: TextureField, points_m: np.ndarray, view_dirs_m: np.ndarray,
                      lighting: str | int | None = None, sampler: SamplerConfig | None = None,

@@ -27,19 +27,9 @@ and depth agree with 128-sample dense rendering on a pretrained field.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
-
-@dataclass
-class SamplerConfig:
-    """Shell sampler settings (``shell_eps`` in field units)."""
-
-    n_shell: int = 8
-    shell_eps: float = 0.16
-    n_front: int = 0
-    box_scale: float = 1.25
+from .config import SamplerConfig
 
 
 def ray_box(o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor):

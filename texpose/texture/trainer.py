@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,78 +21,13 @@ from ..data.io import atomic_path
 from ..geometry.mesh import Mesh
 from ..runinfo import write_run_info
 from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
-from .field import FieldConfig, TextureField, build_field
+from .config import FieldConfig, PretrainConfig, TextureConfig
+from .field import TextureField, build_field
 from .frame import FieldFrame
 from .losses import PatchDiscriminator, d_loss, g_adv_loss, pretrain_loss, rec_loss, reg_loss
 from .rays import RayBatch, autocast_ctx, render_rays, resolve_bf16
-from .sampler import SamplerConfig
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class PretrainConfig:
-    """E_pre training on synthetic CAD views (official: 50k iterations, Adam 5e-4)."""
-
-    iters: int = 1500
-    rays: int = 1024
-    lr: float = 1e-3  # official 5e-4 over 50k iterations; the CPU schedule is short
-    lr_end: float = 2e-4
-    n_views: int = 64
-    view_size: int = 64
-    lambda_mask: float = 1.0  # official 0.1; stronger for the short CPU schedule
-    lambda_depth: float = 1.0  # official 0.1
-    lambda_free: float = 1.0  # not in the paper: empty space in front of the CAD surface
-    # a tight shell (0.08) while pretraining gives the sharpest surface; texture learning
-    # and renders use the wider default (0.16), which holds all of the frozen density
-    # (LM-O duck: median opacity of CAD-hit rays 0.90 -> 0.99)
-    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(n_shell=8, n_front=8, shell_eps=0.08))
-    field: FieldConfig = field(default_factory=FieldConfig)
-    bf16: bool | None = None  # bf16 autocast; None: where it runs natively (rays.bf16_fast)
-    device: str = "cpu"
-    seed: int = 0
-    progress: bool = True
-
-
-@dataclass
-class TextureConfig:
-    """E_tex training on real patches (official: 8 x 16x16 patches, Adam 1e-3 -> 1e-4)."""
-
-    iters: int = 1000
-    batch_images: int = 8
-    patch: int = 16
-    lr: float = 1e-3  # official; 5e-3 learned faster on toy data but made the static head collapse on LM-O
-    lr_end: float = 1e-4
-    lr_grid: float = 1e-2  # hash-grid table (Instant-NGP uses 1e-2); decays like lr
-    texture_encoding: str = "pe+hashgrid"  # 'pe' (the paper's), 'hashgrid' or both
-    grid_levels: int = 8
-    static_pe_freqs: int | None = None  # None: all of the geometry's PE frequencies
-    # the paper's static head sees the view direction and is volume-rendered; the defaults
-    # make the learned colour a function on the CAD surface, which is what a texture atlas
-    # can hold (LM-O: same held-out PSNR, bake vs field render 24-32 -> 30-51 dB, see README)
-    static_view_dirs: bool = False      # True: the static head sees PE(d)
-    static_colour: str = "surface"      # 'volume': NeRF compositing of the head at every sample
-    grid_max_res: int | None = None  # None: from the training-pixel footprint (grid_resolution_for)
-    grid_cell_px: float = 1.0  # finest grid cell, in median training-pixel footprints
-    pixel_rays: int = 256  # per image and step: full-resolution E_rec rays besides the patches
-    scale_min_start: float = 0.8
-    scale_min_end: float = 0.25
-    scale_anneal_iters: int | None = None  # None: half of iters (official ~7k of 138k)
-    use_adv: bool = True
-    use_reg: bool = True
-    lambda_adv: float = 0.1
-    lambda_reg: float = 0.01
-    lambda_fg: float = 5.0
-    lambda_transient: float = 0.01
-    r1_gamma: float = 10.0
-    d_lr: float = 1e-4
-    vgg19_weights: str | None = None
-    sampler: SamplerConfig = field(default_factory=SamplerConfig)
-    bf16: bool | None = None  # bf16 autocast; None: where it runs natively (rays.bf16_fast)
-    device: str = "cpu"
-    seed: int = 0
-    ckpt_every: int = 250
-    progress: bool = True
 
 
 def _adam(params, lr: float):

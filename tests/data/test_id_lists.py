@@ -1,8 +1,7 @@
 """Id lists of the CLIs: inline, from a file, and malformed."""
 import pytest
 
-from texpose.data.io import DataError
-from texpose.eval.cli import parse_id_list
+from texpose.data.io import DataError, parse_id_list
 
 
 def test_id_lists_inline_in_a_file_and_too_long_for_a_file_name(tmp_path):

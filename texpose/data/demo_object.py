@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .data.bop import ModelInfo, write_models_info
-from .data.io import atomic_path
-from .geometry.mesh import model_diameter
+from .bop import ModelInfo, write_models_info
+from .io import atomic_path
+from ..geometry.mesh import model_diameter
 
 OBJ_ID = 1
 

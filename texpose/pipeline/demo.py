@@ -1,13 +1,13 @@
-"""The embedded demo of ``python scripts/bake_texture.py`` (no arguments).
+"""The embedded demo of ``texpose bake`` / ``python scripts/bake_texture.py`` (no arguments).
 
 Offline and self-contained:
-1. make the demo object (:mod:`texpose.demo_object`): a mesh with a known true texture,
+1. make the demo object (:mod:`texpose.data.demo_object`): a mesh with a known true texture,
    and its CAD model carrying poor, washed-out colours;
 2. render "real" photos of the *true* object with Blender (Cycles, HDRI light and
    background, random views);
 3. perturb their poses like a pose estimator would (5 deg, 5 mm lateral, 2 % depth);
 4. learn the texture from the photos at the noisy poses (CAD silhouettes as masks),
-   bake and export it (:func:`texpose.bake.job.run_learn_bake`);
+   bake and export it (:func:`texpose.pipeline.learn_bake.run_learn_bake`);
 5. score it on held-out photos at their true poses: the baked atlas against the true
    texture and against the photos, next to the CAD colours; write a side-by-side PNG
    (ground truth | CAD | learned) and report.json.
@@ -17,20 +17,29 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .data.bop import BopDataset, GTPose, write_scene_gt
-from .data.io import write_image, write_json
-from .demo_object import OBJ_ID, write_demo_object
-from .geometry.mesh import load_mesh
-from .geometry.raycast import MeshRaycaster
-from .geometry.rotations import perturb_pose
-from .runinfo import to_jsonable, write_run_info
+from ..bake.bake import BakeConfig
+from ..data.bop import BopDataset, GTPose, write_scene_gt
+from ..data.demo_object import OBJ_ID, write_demo_object
+from ..data.io import write_image, write_json
+from ..geometry.mesh import load_mesh
+from ..geometry.raycast import MeshRaycaster
+from ..geometry.rotations import perturb_pose
+from ..runinfo import to_jsonable, write_run_info
+from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
+from .learn_bake import BakeInputs, LearnBakeConfig, render_textured, run_learn_bake
 
 log = logging.getLogger(__name__)
+
+
+def _demo_learn_bake() -> LearnBakeConfig:
+    """The demo's sizes (under 10 minutes on 2 CPU cores): 600 + 500 steps, a 512^2 atlas."""
+    return LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=600), train=TextureConfig(iters=500)),
+                           bake=BakeConfig(resolution=512))
 
 
 @dataclass
@@ -49,19 +58,15 @@ class DemoConfig:
     rot_deg: float = 5.0
     lateral_mm: float = 5.0
     depth_frac: float = 0.02
-    pretrain_iters: int = 600
-    iters: int = 500
-    resolution: int = 512
-    device: str = "cpu"
     render_device: str = "cpu"
-    bake: dict = field(default_factory=dict)  # extra LearnBakeConfig overrides
+    learn: LearnBakeConfig = field(default_factory=_demo_learn_bake)  # its seed is this config's seed
 
 
 def render_photos(cfg: DemoConfig, gt_model: Path, out: Path) -> Path:
     """Blender renders of the true-texture object under the bundled HDRIs (BOP dataset)."""
-    from .render.runner import run_job
-    from .render.spec import (CameraSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RandomViews, RecipeSpec,
-                              RenderSettings)
+    from ..render.runner import run_job
+    from ..render.spec import (CameraSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RandomViews, RecipeSpec,
+                               RenderSettings)
 
     S, f = cfg.image_size, cfg.focal_px
     job = JobSpec(objects=[ObjectSpec(str(gt_model), OBJ_ID, MaterialSpec(kind="vertex", roughness=(0.4, 0.8)))],
@@ -77,66 +82,67 @@ def render_photos(cfg: DemoConfig, gt_model: Path, out: Path) -> Path:
     return out
 
 
-def run_demo(cfg: DemoConfig) -> dict:
-    """Run the demo end to end; returns the report (also written to OUT/report.json)."""
-    from .bake.job import LearnBakeConfig, render_textured, run_learn_bake
-    from .eval.image_metrics import masked_psnr, white_balanced
-    from .texture.renders import image_grid
-
-    t0 = time.perf_counter()
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_run_info(out, "demo", cfg, cfg.seed)
+def make_photos(cfg: DemoConfig, out: Path):
+    """The demo object, its photos (a BOP dataset that holds only the CAD model, as a user's
+    would) and the noisy initial poses of the train photos: (object, dataset, scene, train, test)."""
     obj = write_demo_object(out / "object", seed=cfg.seed)
-    photos = out / "photos"
-    t_r = time.perf_counter()
-    render_photos(cfg, obj.gt_path, photos)
-    t_render = time.perf_counter() - t_r
-    # the photos' dataset gets the CAD model (what a user has), never the true texture
+    photos = render_photos(cfg, obj.gt_path, out / "photos")
     (photos / "models").mkdir(exist_ok=True)
-    for p in obj.models_dir.iterdir():
+    for p in obj.models_dir.iterdir():  # the CAD model, never the true texture
         shutil.copy2(p, photos / "models" / p.name)
     bop = BopDataset(photos)
-    scene_id = bop.scene_ids("test")[0]
-    scene = bop.scene(scene_id, "test")
+    scene = bop.scene(bop.scene_ids("test")[0], "test")
     ims = scene.image_ids
     train, test = ims[:cfg.n_train], ims[cfg.n_train:]
-    # a pose estimator's error: the learner only ever sees these poses
-    rng = np.random.default_rng(cfg.seed + 1)
+    rng = np.random.default_rng(cfg.seed + 1)  # a pose estimator's error: the learner only sees these poses
     noisy = {im: [GTPose(g.obj_id, perturb_pose(g.T_m2c, rng, cfg.rot_deg, cfg.lateral_mm, cfg.depth_frac))
                   for g in scene.gt[im]] for im in train}
     write_scene_gt(out / "initial_poses.json", noisy)
+    return obj, photos, scene, train, test
 
-    lb = LearnBakeConfig(dataset=str(photos), scene_id=scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
-                         poses=str(out / "initial_poses.json"), images=train, resolution=cfg.resolution,
-                         pretrain_iters=cfg.pretrain_iters, iters=cfg.iters, device=cfg.device, seed=cfg.seed,
-                         **cfg.bake)
-    res = run_learn_bake(lb)
 
-    # held-out evaluation at the true poses
-    gt_mesh, cad_mesh = load_mesh(obj.gt_path), load_mesh(obj.cad_path)
-    baked = load_mesh(out / "baked" / f"obj_{OBJ_ID:06d}.obj")
-    casters = {k: MeshRaycaster(m) for k, m in (("gt", gt_mesh), ("cad", cad_mesh), ("baked", baked))}
+def score_held_out(obj, scene, test: list[int], baked_path: Path, out: Path) -> dict[str, list[float]]:
+    """Masked PSNR of the unlit CAD colours and of the baked atlas at the held-out photos' true
+    poses, against the true texture (also after a white balance) and against the photos;
+    writes side_by_side.png (photo | ground truth | CAD | learned)."""
+    from ..eval.image_metrics import masked_psnr, white_balanced
+    from ..texture.renders import image_grid
+
+    casters = {k: MeshRaycaster(load_mesh(p)) for k, p in (("gt", obj.gt_path), ("cad", obj.cad_path),
+                                                           ("baked", baked_path))}
     scores = {k: [] for k in ("cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                               "cad_vs_true_texture_wb", "baked_vs_true_texture_wb")}
     rows = []
     for im in test:
-        T = scene.gt[im][0].T_m2c
-        K = scene.camera(im).cam_K
+        T, K = scene.gt[im][0].T_m2c, scene.camera(im).cam_K
         photo = scene.rgb(im).astype(np.float32) / 255.0
         H, W = photo.shape[:2]
         r = {k: render_textured(None, T, K, H, W, c) for k, c in casters.items()}
         m = r["gt"][1] & r["baked"][1]
-        scores["cad_vs_true_texture"].append(masked_psnr(r["cad"][0], r["gt"][0], m))
-        scores["baked_vs_true_texture"].append(masked_psnr(r["baked"][0], r["gt"][0], m))
-        scores["cad_vs_photo"].append(masked_psnr(r["cad"][0], photo, m))
-        scores["baked_vs_photo"].append(masked_psnr(r["baked"][0], photo, m))
-        for k in ("cad", "baked"):  # up to the light's tint: albedo vs radiance under unknown light
+        for k in ("cad", "baked"):
+            scores[f"{k}_vs_true_texture"].append(masked_psnr(r[k][0], r["gt"][0], m))
+            scores[f"{k}_vs_photo"].append(masked_psnr(r[k][0], photo, m))
+            # up to the light's tint: albedo vs radiance under unknown light
             scores[f"{k}_vs_true_texture_wb"].append(masked_psnr(white_balanced(r[k][0], r["gt"][0], m),
                                                                  r["gt"][0], m))
         if len(rows) < 3:
             rows.append([photo, r["gt"][0], r["cad"][0], r["baked"][0]])
     write_image(out / "side_by_side.png", image_grid(rows))
+    return scores
+
+
+def run_demo(cfg: DemoConfig) -> dict:
+    """Run the demo end to end; returns the report (also written to OUT/report.json)."""
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_info(out, "demo", cfg, cfg.seed)
+    obj, photos, scene, train, test = make_photos(cfg, out)
+    t_render = time.perf_counter() - t0
+    inp = BakeInputs(dataset=str(photos), scene_id=scene.scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
+                     poses=str(out / "initial_poses.json"), images=train)
+    res = run_learn_bake(inp, replace(cfg.learn, seed=cfg.seed))
+    scores = score_held_out(obj, scene, test, out / "baked" / f"obj_{OBJ_ID:06d}.obj", out)
     report = {
         "what": "PSNR (dB) inside the object on held-out photos at their true poses: unlit renders of the "
                 "baked atlas and of the CAD colours against the true texture and against the photos; *_wb: after "

@@ -1,0 +1,326 @@
+"""Typed configs from plain data: nested dataclasses built from JSON/YAML mappings and
+dotted ``--set`` overrides, with errors that name the file and the key.
+
+Every stage's options are a dataclass (``PoseTrainConfig``, ``TextureConfig``, ``RenderSettings``,
+...); a pipeline config nests them. :func:`from_dict` builds such a tree strictly:
+
+* an unknown key fails with the valid keys of its level, and, where the name is a key
+  elsewhere in the tree, where it lives (``pose.samples: ... samples is a key of render``);
+* a value of the wrong type fails with the expected type (``render.samples: expected an
+  integer (got 'many')``); ints are accepted for floats, never bools for numbers;
+* ``reserved`` keys (set by the run, e.g. a sub-config's ``seed``) fail with the reason.
+
+Dotted keys (``render.samples: 64``, ``--set render.samples=64``) are the same as nesting.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+from .data.io import DataError, parse_id_list
+
+
+class ConfigError(DataError):
+    """A config is malformed; the message names the file and the key."""
+
+
+# ---------------------------------------------------------------- dotted keys
+def expand_dotted(d: dict, where: str = "config") -> dict:
+    """``{"render.samples": 64}`` -> ``{"render": {"samples": 64}}`` (recursively); a key given
+    both ways is an error."""
+    if not isinstance(d, dict):
+        return d
+    out: dict = {}
+    for k, v in d.items():
+        v = expand_dotted(v, where)
+        parts = str(k).split(".")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{where}: {k}: {p} is not a group of keys")
+        leaf = parts[-1]
+        if leaf in node:
+            if isinstance(node[leaf], dict) and isinstance(v, dict):
+                node[leaf] = merge(node[leaf], v)
+                continue
+            raise ConfigError(f"{where}: {k} is given twice")
+        node[leaf] = v
+    return out
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Deep merge: ``over``'s values replace ``base``'s, mappings merge key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge(out[k], v) if isinstance(out.get(k), dict) and isinstance(v, dict) else v
+    return out
+
+
+def parse_overrides(items: list[str], flag: str = "--set") -> dict:
+    """``["render.samples=64", "pose.minutes=null"]`` -> a nested mapping. Values are JSON
+    (numbers, true/false, null, lists); anything else is a string."""
+    out: dict = {}
+    for it in items:
+        if "=" not in it:
+            raise ConfigError(f"{flag} {it!r}: expected KEY=VALUE (e.g. render.samples=64)")
+        k, v = (s.strip() for s in it.split("=", 1))
+        try:
+            val = json.loads(v)
+        except json.JSONDecodeError:
+            val = v
+        out = merge(out, expand_dotted({k: val}, f"{flag} {it!r}"))
+    return out
+
+
+# ---------------------------------------------------------------- the tree's keys
+def _hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _dataclass_of(hint) -> type | None:
+    """The dataclass a field holds (``X`` or ``X | None``), else None."""
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        return hint
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        core = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(core) == 1 and dataclasses.is_dataclass(core[0]):
+            return core[0]
+    return None
+
+
+def leaf_keys(cls, prefix: str = "") -> list[str]:
+    """Every settable dotted key of a config class, depth first (``render.crop.size``, ...)."""
+    out = []
+    for name, hint in _hints(cls).items():
+        if name.startswith("_") or name not in {f.name for f in dataclasses.fields(cls)}:
+            continue
+        sub = _dataclass_of(hint)
+        out += leaf_keys(sub, f"{prefix}{name}.") if sub is not None else [f"{prefix}{name}"]
+    return out
+
+
+# ---------------------------------------------------------------- coercion
+_ATOMS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _atom(t, v):
+    if t is bool:
+        if isinstance(v, bool):
+            return v
+    elif t is int:
+        if isinstance(v, int) and not isinstance(v, bool):
+            return v
+    elif t is float:
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v)
+    elif t is str:
+        if isinstance(v, str):
+            return v
+    elif isinstance(v, (str, Path)):  # Path and the like
+        return t(v)
+    raise TypeError(f"expected {_ATOMS.get(t, t.__name__)}")
+
+
+def coerce(hint, v, key: str, ctx: "_Ctx"):
+    """``v`` as the annotation ``hint`` says (nested dataclasses built), or TypeError/ConfigError."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any or hint is object:
+        return v
+    if origin in (typing.Union, types.UnionType):
+        if v is None:
+            if type(None) in args:
+                return None
+            raise TypeError("may not be null")
+        errs = []
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return coerce(a, v, key, ctx)
+            except TypeError as e:
+                errs.append(str(e))
+        raise TypeError(" or ".join(dict.fromkeys(errs)))
+    if v is None:
+        raise TypeError("may not be null")
+    if dataclasses.is_dataclass(hint):
+        if isinstance(v, hint):
+            return v
+        if not isinstance(v, dict):
+            raise TypeError(f"expected a mapping of {hint.__name__} keys")
+        return _build(hint, v, f"{key}.", ctx)
+    if origin is list:
+        (item,) = args or (Any,)
+        if item is int and isinstance(v, str):  # id lists: "3,8,17" or a file of ids
+            p = Path(v).expanduser()
+            p = p if p.is_absolute() or ctx.base is None else ctx.base / p
+            return parse_id_list(str(p) if p.is_file() else v)
+        if not isinstance(v, (list, tuple)):
+            raise TypeError("expected a list")
+        return [coerce(item, x, f"{key}[{i}]", ctx) for i, x in enumerate(v)]
+    if origin is tuple:
+        if not isinstance(v, (list, tuple)):
+            raise TypeError(_tuple_name(args))
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(coerce(args[0], x, key, ctx) for x in v)
+        if len(v) != len(args):
+            raise TypeError(_tuple_name(args))
+        try:
+            return tuple(coerce(a, x, key, ctx) for a, x in zip(args, v))
+        except TypeError:
+            raise TypeError(_tuple_name(args)) from None
+    if origin is dict:
+        if not isinstance(v, dict):
+            raise TypeError("expected a mapping")
+        return dict(v)
+    return _atom(hint, v)
+
+
+def _tuple_name(args) -> str:
+    if len(args) == 2 and args[0] == args[1]:
+        kind = {int: " of integers", float: ""}.get(args[0], "")
+        return f"expected a [lo, hi] pair{kind}"
+    return f"expected a list of {len(args)} values"
+
+
+# ---------------------------------------------------------------- building
+@dataclasses.dataclass
+class _Ctx:
+    root: type
+    where: str
+    base: Path | None
+    reserved: dict[str, str]
+    paths: frozenset[str]
+
+
+def _check(cls, d: dict, prefix: str, ctx: _Ctx) -> dict[str, Any]:
+    """The coerced values of ``d``'s keys for ``cls``; sub-configs given as mappings stay mappings
+    (applied onto the defaults by the caller). Unknown, reserved and mistyped keys raise."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        msgs = []
+        for k in unknown:
+            elsewhere = [e for e in leaf_keys(ctx.root) if e.rsplit(".", 1)[-1] == k]
+            groups = sorted({e.rsplit(".", 1)[0] if "." in e else "the top level" for e in elsewhere})
+            msgs.append(f"{prefix}{k}" + (f" ({k} is a key of {', '.join(groups)}: {', '.join(elsewhere)})"
+                                          if elsewhere else ""))
+        level = prefix.rstrip(".") or "the top level"
+        raise ConfigError(f"{ctx.where}: unknown key(s) {', '.join(msgs)}; valid keys of {level}: "
+                          f"{sorted(fields)}")
+    hints = _hints(cls)
+    kw = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if key in ctx.reserved:
+            raise ConfigError(f"{ctx.where}: {key}: {ctx.reserved[key]}")
+        if _dataclass_of(hints[k]) is not None and isinstance(v, dict):
+            kw[k] = v
+            continue
+        try:
+            val = coerce(hints[k], v, key, ctx)
+        except ConfigError:
+            raise
+        except (TypeError, DataError) as e:
+            raise ConfigError(f"{ctx.where}: {key}: {e} (got {v!r})") from None
+        if key in ctx.paths and isinstance(val, str) and ctx.base is not None:
+            p = Path(val).expanduser()
+            val = str(p if p.is_absolute() else ctx.base / p)
+        kw[k] = val
+    return kw
+
+
+def _groups(cls, kw: dict) -> dict[str, type]:
+    hints = _hints(cls)
+    return {k: _dataclass_of(hints[k]) for k, v in kw.items() if isinstance(v, dict)
+            and _dataclass_of(hints[k]) is not None}
+
+
+def _make(where: str, prefix: str, fn, *args, **kw):
+    try:  # a config's own checks (__post_init__) name the group
+        return fn(*args, **kw)
+    except (TypeError, ValueError) as e:
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"{where}: {prefix.rstrip('.') or 'config'}: {e}") from None
+
+
+def _build(cls, d: dict, prefix: str, ctx: _Ctx):
+    """A new ``cls`` from its defaults with the keys of ``d`` set."""
+    kw = _check(cls, d, prefix, ctx)
+    groups = _groups(cls, kw)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    required = [n for n, f in fields.items()
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    missing = [n for n in required if n not in kw]
+    if missing:
+        raise ConfigError(f"{ctx.where}: missing required key(s) {[prefix + m for m in missing]}")
+    now = {k: (_build(groups[k], v, f"{prefix}{k}.", ctx) if k in groups and k in required else v)
+           for k, v in kw.items() if k not in groups or k in required}
+    obj = _make(ctx.where, prefix, cls, **now)
+    later = {k: _apply(getattr(obj, k), groups[k], kw[k], f"{prefix}{k}.", ctx)
+             for k in groups if k not in required}
+    return _make(ctx.where, prefix, dataclasses.replace, obj, **later) if later else obj
+
+
+def _apply(obj, cls: type, d: dict, prefix: str, ctx: _Ctx):
+    """``obj`` (a sub-config's default, or None) with the keys of ``d`` set; deeper groups likewise."""
+    if obj is None:
+        return _build(cls, d, prefix, ctx)
+    kw = _check(type(obj), d, prefix, ctx)
+    groups = _groups(type(obj), kw)
+    kw.update({k: _apply(getattr(obj, k), groups[k], kw[k], f"{prefix}{k}.", ctx) for k in groups})
+    return _make(ctx.where, prefix, dataclasses.replace, obj, **kw)
+
+
+def from_dict(cls, d: dict, where: str = "config", base_dir: str | Path | None = None,
+              reserved: dict[str, str] | None = None, path_keys: tuple[str, ...] = ()):
+    """A ``cls`` tree from a (nested or dotted) mapping; unset keys keep the defaults of
+    ``cls`` (and of its sub-config defaults: ``{"pose": {"minutes": 5}}`` changes only that key).
+
+    ``base_dir``: folder that relative paths (``path_keys``) and id-list files are relative to;
+    ``reserved``: dotted keys the caller sets itself, with the message to fail with."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: a config is a mapping of keys to values, got {type(d).__name__}")
+    ctx = _Ctx(cls, where, Path(base_dir) if base_dir is not None else None, dict(reserved or {}),
+               frozenset(path_keys))
+    return _build(cls, expand_dotted(d, where), "", ctx)
+
+
+def load_mapping(path: str | Path, what: str = "config") -> dict:
+    """The mapping in a JSON or YAML ``what`` file (a clear error for anything else)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: {what} file not found")
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            d = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: malformed YAML: {e}") from None
+    elif suffix == ".json":
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"{path}: malformed JSON: {e}") from None
+    else:
+        raise ConfigError(f"{path}: a {what} file must be .json, .yaml or .yml")
+    return d
+
+
+# ---------------------------------------------------------------- command lines
+def hidden_alias(p: argparse.ArgumentParser, old: str, new: str, **kw) -> None:
+    """Accept ``old`` (an earlier spelling) as ``new`` without listing it in ``--help``."""
+    dest = new.lstrip("-").replace("-", "_")
+    p.add_argument(old, dest=dest, help=argparse.SUPPRESS, **kw)
+
+
+def default_of(cls, name: str):
+    """The declared default of a config field (so that a CLI or another config states it once)."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default

@@ -1,0 +1,210 @@
+"""``texpose selfsup``, ``texpose run CONFIG`` and ``texpose bake`` (learn + bake + export; the
+embedded demo without ``--dataset``)."""
+from __future__ import annotations
+
+import argparse
+import logging
+from dataclasses import replace
+
+from ..config import ConfigError, default_of, parse_overrides
+from ..data.io import parse_id_list
+from .config import SCHEMES
+
+SET_HELP = ("a config key, dotted for a stage's (e.g. --set render.samples=64 --set pose.minutes=30; values are "
+            "JSON); repeatable. The keys: texpose/pipeline/config.py")
+
+
+def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser("selfsup", help="the TexPose self-supervision loop: pretrain, predict, learn + bake the "
+                                       "texture, render, fine-tune, evaluate (cached stages)",
+                       description="Self-supervise a pose estimator on unlabelled real images through the "
+                                   "texture learner. Outputs OUT/results_syn.csv, OUT/results_selfsup.csv, "
+                                   "OUT/metrics.json, OUT/recall_add_s.png, OUT/overlays/, OUT/timings.json. "
+                                   "Every stage is cached in OUT/<stage>/ and skipped when current; a killed run "
+                                   "resumes. Sizes: see texpose/pipeline/config.py (CPU defaults fit ~1 h per "
+                                   "object on 2 cores).")
+    s.add_argument("--dataset", required=True, help="BOP dataset root (models/, camera.json, SPLIT/SCENE)")
+    s.add_argument("--scene-id", type=int, required=True)
+    s.add_argument("--split", default="test")
+    s.add_argument("--obj-ids", required=True, help="objects, e.g. 1,5,9")
+    s.add_argument("--train-images", required=True, help="unlabelled train image ids '3,8,17' or a file of them")
+    s.add_argument("--test-images", required=True, help="test image ids or a file of them (evaluation only)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--pose-model", help="a train-pose checkpoint of these objects: skip pretraining")
+    s.add_argument("--loops", type=int, default=1, help="repeats of stages 2-5 from the last fine-tuned model")
+    s.add_argument("--scheme", choices=SCHEMES, default="texpose",
+                   help="texpose (default); pseudo: pseudo-pose self-training baseline (render-and-compare "
+                        "refined predictions as labels of the real crops); gt: GT poses + masks (upper bound)")
+    s.add_argument("--device", default="cpu", help="cpu or cuda")
+    s.add_argument("--threads", type=int, default=1, help="CPU threads per process (default 1)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
+    s.set_defaults(func=run_selfsup_cli)
+
+    r = sub.add_parser("run", help="run the self-supervision loop from a config file (JSON or YAML)",
+                       description="`texpose run CONFIG`: the keys of texpose.pipeline.config.SelfSupConfig "
+                                   "(the same options as `texpose selfsup`, stage keys nested or dotted); "
+                                   "unknown keys are rejected. Relative paths are relative to the config file.")
+    r.add_argument("config", help="CONFIG.json / CONFIG.yaml")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=run_config_cli)
+    add_bake_parser(sub)
+
+
+def _report(summary: dict) -> None:
+    m = summary["metrics"]
+    print(f"scheme {m['scheme']}, loops {m['loops']}: stages run {summary['ran'] or 'none'}; "
+          f"skipped (current) {summary['skipped'] or 'none'}")
+    print("synthetic-only:\n" + (summary.get("table_syn") or ""))
+    print("self-supervised:\n" + (summary.get("table_selfsup") or ""))
+    g = m["gain"]["mean"]
+    print("gain (mean): " + ", ".join(f"{k} {v:+.4f}" for k, v in g.items() if v is not None))
+
+
+def run_selfsup_cli(args) -> int:
+    from .config import config_from_dict
+    from .loop import run_selfsup
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split, "obj_ids": args.obj_ids,
+         "train_images": args.train_images, "test_images": args.test_images, "out": args.out,
+         "pose_model": args.pose_model, "loops": args.loops, "scheme": args.scheme, "device": args.device,
+         "threads": args.threads, "seed": args.seed, "progress": not args.quiet}
+    extra = parse_overrides(args.set)
+    clash = sorted(set(extra) & set(d))
+    if clash:
+        raise ConfigError(f"--set {clash}: use the dedicated flags for these")
+    _report(run_selfsup(config_from_dict({**d, **extra}, where="texpose selfsup")))
+    return 0
+
+
+def run_config_cli(args) -> int:
+    from .config import load_config
+    from .loop import run_selfsup
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = load_config(args.config, parse_overrides(args.set))
+    if args.quiet:
+        cfg.progress = False
+    _report(run_selfsup(cfg))
+    return 0
+
+
+# ---------------------------------------------------------------- texpose bake
+BAKE_DESCRIPTION = """Learn an object's real texture from photos with rough poses, and bake it into a textured mesh.
+
+With no --dataset: the embedded demo (offline, about 5-15 minutes on 2 CPU cores). It makes an
+object with a known true texture, renders "real" photos of it with Blender, perturbs their poses,
+learns the texture from them, bakes and exports it, and scores it on held-out photos:
+OUT/{side_by_side.png, report.json, baked/obj_000001.{obj,mtl,png,glb,ply}} (OUT: runs/bake_demo).
+
+With a dataset:
+    texpose bake --dataset DIR --scene-id N --obj-id K \\
+        [--poses FILE] [--masks DIR] [--images 3,8,17] [--out DIR] [--resolution 1024] [--device cpu|cuda]
+writes OUT/obj_0000KK.{obj,mtl,png,glb,ply}, obj_0000KK_vc.ply, models_info.json, report.json and
+preview PNGs (real crop | CAD colours | field render | baked mesh). OUT: runs/bake_0000KK.
+"""
+
+
+def add_bake_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options of ``texpose bake`` / ``scripts/bake_texture.py``; unset ones keep the mode's
+    config (the demo's sizes, or LearnBakeConfig's)."""
+    from ..texture.cli import add_bf16_argument, add_texture_arguments
+    from .demo import DemoConfig
+    from .learn_bake import LearnBakeConfig
+
+    d = ap.add_argument_group("dataset mode (all optional; without --dataset the demo runs)")
+    d.add_argument("--dataset", help="BOP dataset root (models/obj_NNNNNN.ply, SPLIT/SCENE/rgb, scene_camera.json)")
+    d.add_argument("--scene-id", type=int, help="scene (BOP chunk) id")
+    d.add_argument("--obj-id", type=int, help="object id (BOP obj_id)")
+    d.add_argument("--split", default="test", help="split folder")
+    d.add_argument("--poses", help="initial poses: BOP scene_gt-style JSON or a BOP results CSV (the highest "
+                                   "score per image is used). Default: the scene's scene_gt.json (ground truth)")
+    d.add_argument("--masks", help="folder of visible masks ({im:06d}_{k:06d}.png as mask_visib/, or "
+                                   "{im:06d}.png). Default: the CAD silhouette at each initial pose")
+    d.add_argument("--images", help="image ids to learn from: '3,8,17' or a file of ids. Default: all with a pose")
+    d.add_argument("--field", help="a trained texture checkpoint (texture.pt) to bake instead of training")
+    d.add_argument("--resolution", type=int, help="atlas side in texels. Default: from the training images' "
+                                                 "pixel footprint (demo: 512)")
+    d.add_argument("--view-dirs", choices=("normal", "views"), default=default_of(LearnBakeConfig, "view_dirs"),
+                   help="view direction of the field queries: along the normal, or averaged over the "
+                        "training views that saw the point")
+    d.add_argument("--radiance", choices=("render", "point"), default=default_of(LearnBakeConfig, "radiance"),
+                   help="texel colour: the static branch volume-rendered along the view ray through the "
+                        "texel's surface point (what the field's renders show), or the head at the point")
+    g = ap.add_argument_group("training")
+    add_texture_arguments(g, preset=("demo", DemoConfig().learn.texture))
+    g.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device")
+    add_bf16_argument(g)
+    g.add_argument("--render-device", default="cpu", choices=("cpu", "cuda", "optix"),
+                   help="Cycles device for the demo's photos")
+    g.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--no-resume", action="store_true", help="retrain even if checkpoints exist in OUT")
+    ap.add_argument("--out", help="output folder (default runs/bake_demo, or runs/bake_<obj>)")
+
+
+def add_bake_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bake", help="learn + bake + export a textured mesh from photos with rough poses "
+                                    "(the embedded demo without --dataset)",
+                       description=BAKE_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bake_arguments(p)
+    p.set_defaults(func=run_bake)
+
+
+def learn_bake_config(a: argparse.Namespace, base):
+    """``base`` (a LearnBakeConfig) with the command line's training and bake options."""
+    from ..texture.cli import apply_texture_arguments
+
+    bake = replace(base.bake, resolution=a.resolution) if a.resolution else base.bake
+    return replace(base, texture=apply_texture_arguments(a, base.texture), bake=bake, view_dirs=a.view_dirs, radiance=a.radiance, device=a.device,
+                   seed=a.seed, resume=not a.no_resume)
+
+
+def run_bake(a: argparse.Namespace) -> int:
+    from ..bake.bake import BakeError
+    from ..render.runner import RenderError
+    from ..runinfo import set_threads
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    set_threads(a.threads)
+    try:
+        return _bake_demo(a) if a.dataset is None else _bake_dataset(a)
+    except (BakeError, RenderError) as e:
+        raise ConfigError(str(e)) from None  # a clear one-line error (texpose.cli), no traceback
+
+
+def _bake_demo(a: argparse.Namespace) -> int:
+    from .demo import DemoConfig, run_demo
+
+    base = DemoConfig()
+    cfg = replace(base, out=a.out or base.out, seed=a.seed, render_device=a.render_device,
+                  learn=learn_bake_config(a, base.learn))
+    rep = run_demo(cfg)
+    p = rep["psnr_db"]
+    print(f"\nheld-out views, PSNR inside the object (dB):\n"
+          f"  against the true texture: CAD {p['cad_vs_true_texture']:.2f} -> learned "
+          f"{p['baked_vs_true_texture']:.2f}\n"
+          f"  against the photos:       CAD {p['cad_vs_photo']:.2f} -> learned {p['baked_vs_photo']:.2f}\n"
+          f"wrote {cfg.out}/side_by_side.png, report.json and baked/ ({rep['seconds']['total']:.0f} s)")
+    return 0
+
+
+def _bake_dataset(a: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .learn_bake import BakeInputs, LearnBakeConfig, run_learn_bake
+
+    missing = [n for n in ("scene_id", "obj_id") if getattr(a, n) is None]
+    if missing:
+        raise ConfigError(f"--dataset needs {', '.join('--' + m.replace('_', '-') for m in missing)}")
+    inp = BakeInputs(dataset=a.dataset, scene_id=a.scene_id, obj_id=a.obj_id, split=a.split,
+                     out=a.out or f"runs/bake_{a.obj_id:06d}", poses=a.poses, masks=a.masks,
+                     images=parse_id_list(a.images), field=a.field)
+    rep = run_learn_bake(inp, learn_bake_config(a, LearnBakeConfig())).report
+    p = rep["psnr_train_views_db"]
+    print(f"\nPSNR inside the masks of the training crops: CAD {p['cad']:.2f} dB, learned (baked) "
+          f"{p['baked']:.2f} dB\nwrote {inp.out}: {', '.join(Path(f[0]).name for f in rep['files'].values())}")
+    return 0
