@@ -33,6 +33,7 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=8.0)
     ap.add_argument("--crops", type=int, default=3000)
     ap.add_argument("--input-size", type=int, default=64)
+    ap.add_argument("--backbone", default="resnet", choices=["resnet", "efficientnet-lite0"])
     ap.add_argument("--patch-pnp", action="store_true")
     ap.add_argument("--pose", default="pnp", choices=["pnp", "head", "hybrid"])
     ap.add_argument("--threads", type=int, default=None, help="default: all cores")
@@ -73,8 +74,10 @@ def main(argv=None) -> int:
     held = synth_crops(casters[0].mesh, 200, args.input_size, np.random.default_rng(10_000 + args.seed),
                        synth, 0, objs[0].syms, casters[0], progress=False)
     cfg = PoseTrainConfig(obj_ids=[args.obj_id], minutes=args.minutes, seed=args.seed, threads=threads,
-                          model=PoseModelConfig(input_size=args.input_size, patch_pnp=args.patch_pnp))
-    run = out / f"run_{args.obj_id}_{args.input_size}_{args.minutes}m_{'head' if args.patch_pnp else 'pnp'}"
+                          model=PoseModelConfig(input_size=args.input_size, patch_pnp=args.patch_pnp,
+                                                backbone=args.backbone))
+    run = out / (f"run_{args.obj_id}_{args.backbone}_{args.input_size}_{args.minutes}m_"
+                 f"{'head' if args.patch_pnp else 'pnp'}")
     trainer = PoseTrainer(cfg, objs, bank, run, resume=False)
     ck = trainer.train()
     hist = trainer.history
@@ -92,7 +95,8 @@ def main(argv=None) -> int:
     rep = evaluate(ds, ests, EvalConfig(scene_ids=[2], obj_ids=[args.obj_id]))
     n_inst = rep.per_object[args.obj_id]["n"]
     ms_crop = 1000 * np.mean([e.time for e in ests]) if ests else float("nan")
-    summary = {"obj_id": args.obj_id, "threads": threads, "views": args.views, "minutes": args.minutes, "input_size": args.input_size,
+    summary = {"obj_id": args.obj_id, "threads": threads, "views": args.views, "minutes": args.minutes,
+               "backbone": args.backbone, "input_size": args.input_size,
                "pose": args.pose, "train_crops": len(bank), "raycast_crops_per_s": len(bank) / t_gen if t_gen == t_gen
                else None, "train_iterations": trainer.iteration, "train_crops_per_s": train_rate,
                "final_loss": hist[-1] if hist else None, "sim_heldout": sim, "lmo": rep.per_object[args.obj_id],

@@ -1,9 +1,12 @@
-"""Training and inference throughput of PoseNet: the former setting (NCHW activations, AdamW's
-per-parameter loop on a CPU: the baseline) against the fused AdamW, and the fused AdamW with
-NHWC (channels_last) activations, the default; measured in the same run on the same crops.
+"""Training and inference throughput of PoseNet, variants measured in the same run on the same crops.
 
-    python benchmarks/pose_throughput.py [--obj-id 1] [--iters 40] [--rounds 5] [--threads N]
-                                         [--input-size 64] [--device cpu]
+``--compare layout`` (default): the former setting (NCHW activations, AdamW's per-parameter loop on a
+CPU: the baseline) against the fused AdamW, and the fused AdamW with NHWC (channels_last)
+activations, the default. ``--compare backbones``: the from-scratch ResNet encoder at 64 px (the
+baseline) against the ImageNet-pretrained EfficientNet-Lite0 at 64 and 128 px, and the ResNet at 128 px.
+
+    python benchmarks/pose_throughput.py [--compare layout|backbones] [--obj-id 1] [--iters 40] [--rounds 5]
+                                         [--threads N] [--input-size 64] [--device cpu]
 
 Ray-casts 256 labelled crops of the LM-O model (as pretraining does), then times whole
 PoseTrainer.step() calls (batch assembly, augmentation, forward, the losses with the
@@ -32,7 +35,8 @@ def main(argv=None) -> int:
     ap.add_argument("--obj-id", type=int, default=1)
     ap.add_argument("--iters", type=int, default=40, help="training steps per round and layout")
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--input-size", type=int, default=64)
+    ap.add_argument("--compare", choices=("layout", "backbones"), default="layout")
+    ap.add_argument("--input-size", type=int, default=64, help="--compare layout: the crop side")
     ap.add_argument("--threads", type=int, default=None, help="default: all cores")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--dataset", default=str(LMO))
@@ -50,22 +54,30 @@ def main(argv=None) -> int:
     threads = set_threads(args.threads)
     ds = BopDataset(args.dataset)
     objs, casters = load_objects(ds, [args.obj_id])
-    bank = synth_crops(casters[0].mesh, 256, args.input_size, np.random.default_rng(0),
-                       SynthConfig(views="upper"), syms=objs[0].syms, caster=casters[0], progress=False)
-    # name: (channels_last, fused AdamW)
-    variants = {"NCHW, AdamW loop": (False, False), "NCHW, fused AdamW": (False, True),
-               "NHWC, fused AdamW (default)": (True, True)}
+    # name: (PoseModelConfig overrides, fused AdamW); the first is the baseline of the ratios
+    S = args.input_size
+    variants = {"layout": {"NCHW, AdamW loop": ({"input_size": S, "channels_last": False}, False),
+                           "NCHW, fused AdamW": ({"input_size": S, "channels_last": False}, True),
+                           "NHWC, fused AdamW (default)": ({"input_size": S}, True)},
+                "backbones": {"resnet, 64 px (default)": ({"input_size": 64}, True),
+                              "efficientnet-lite0, 64 px": ({"input_size": 64, "backbone": "efficientnet-lite0"}, True),
+                              "resnet, 128 px": ({"input_size": 128}, True),
+                              "efficientnet-lite0, 128 px": ({"input_size": 128, "backbone": "efficientnet-lite0"},
+                                                             True)}}[args.compare]
+    banks = {size: synth_crops(casters[0].mesh, 256, size, np.random.default_rng(0), SynthConfig(views="upper"),
+                               syms=objs[0].syms, caster=casters[0], progress=False)
+             for size in sorted({m["input_size"] for m, _ in variants.values()})}
+    xs = {size: torch.from_numpy(b.rgb[:32]).permute(0, 3, 1, 2).float().div(255).to(args.device)
+          for size, b in banks.items()}
     train_rate = {k: [] for k in variants}
     infer_rate = {k: [] for k in variants}
-    x = torch.from_numpy(bank.rgb[:32]).permute(0, 3, 1, 2).float().div(255).to(args.device)
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {}
-        for name, (cl, fused) in variants.items():
+        for name, (mcfg, fused) in variants.items():
             cfg = PoseTrainConfig(obj_ids=[args.obj_id], device=args.device, seed=0, threads=args.threads,
-                                  model=PoseModelConfig(input_size=args.input_size, patch_pnp=True,
-                                                        channels_last=cl))
-            tr = trainers[name] = PoseTrainer(cfg, objs, bank, Path(tmp) / f"v{len(trainers)}", resume=False,
-                                              progress=False)
+                                  model=PoseModelConfig(patch_pnp=True, **mcfg))
+            tr = trainers[name] = PoseTrainer(cfg, objs, banks[mcfg["input_size"]], Path(tmp) / f"v{len(trainers)}",
+                                              resume=False, progress=False)
             if not fused:
                 tr.opt = torch.optim.AdamW(tr.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
             for _ in range(3):  # warm-up: oneDNN picks its kernels on the first calls
@@ -78,6 +90,7 @@ def main(argv=None) -> int:
                 sync_device(args.device)
                 train_rate[name].append(args.iters * tr.cfg.batch_size / (time.perf_counter() - t0))
                 tr.model.eval()
+                x = xs[tr.cfg.model.input_size]
                 with torch.inference_mode():
                     tr.model(x)
                     t0 = time.perf_counter()
@@ -85,7 +98,7 @@ def main(argv=None) -> int:
                         tr.model(x)
                     sync_device(args.device)
                 infer_rate[name].append(args.iters * len(x) / (time.perf_counter() - t0))
-    print(f"PoseNet {args.input_size} px, patch-PnP head, batch 32, {threads} threads, {args.device}, "
+    print(f"PoseNet, patch-PnP head, batch 32, {threads} threads, {args.device}, "
           f"median of {args.rounds} rounds of {args.iters} iterations")
     print("| variant | train crops/s | ratio | inference crops/s | ratio |")
     print("|---|---|---|---|---|")

@@ -112,6 +112,7 @@ def test_cli_set_takes_dotted_keys_and_rejects_bad_ones(tmp_path, capsys):
     ({"render": {"denoise": "magic"}}, r"render.denoise: 'magic' not in"),
     ({"render": {"crop": {"size": 2}}}, r"render.crop.size: must be >= 4"),
     ({"pose": {"model": {"input_size": 70}}}, r"pose.model: input_size must be a multiple of 32"),
+    ({"pose": {"model": {"backbone": "vgg"}}}, r"pose.model: backbone must be one of \('resnet', 'efficientnet-lite0'\)"),
     ({"predict": {"pose_mode": "head"}, "pose": {"model": {"patch_pnp": False}}}, "needs pose.model.patch_pnp"),
     ({"render": {"threads": 3}}, "render.threads: set by the run's top-level threads"),
     ({"pose": {"model": {"num_objects": 3}}}, "pose.model.num_objects: one head per object of obj_ids"),

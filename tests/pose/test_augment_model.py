@@ -105,7 +105,7 @@ def test_channels_last_computes_what_nchw_does_and_loads_its_weights():
     nchw = PoseNet(PoseModelConfig(input_size=32, num_objects=2, patch_pnp=True, channels_last=False))
     nhwc = PoseNet(PoseModelConfig(input_size=32, num_objects=2, patch_pnp=True))
     nhwc.load_state_dict(nchw.state_dict())
-    assert nhwc.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+    assert nhwc.encoder.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
     x, oi = torch.rand(3, 3, 32, 32), torch.tensor([0, 1, 1])
     a, b = nchw(x, oi), nhwc(x, oi)
     assert set(a) == set(b) == {"mask_logits", "xyz", "rot6d_allo", "site"}
@@ -167,6 +167,6 @@ def test_freeze_batchnorm_keeps_running_statistics():
     net = PoseNet(PoseModelConfig(input_size=32))
     net.train()
     freeze_batchnorm(net)
-    before = net.stem[1].running_mean.clone()
+    before = net.encoder.stem[1].running_mean.clone()
     net(torch.rand(4, 3, 32, 32) * 5)
-    assert torch.equal(before, net.stem[1].running_mean)
+    assert torch.equal(before, net.encoder.stem[1].running_mean)

@@ -8,13 +8,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 
+BACKBONES = ("resnet", "efficientnet-lite0")
+
+
 @dataclass
 class PoseModelConfig:
     """GDR-Net-style encoder-decoder: crop (B, 3, S, S) -> mask logits and NOCS xyz at S / 2."""
 
     input_size: int = 64              # crop side S (64 or 128 on a CPU; 256 as GDR-Net on a GPU)
-    width: int = 32                   # channels of the first stage (ResNet-18 uses 64: this is half width)
-    blocks: tuple[int, ...] = (2, 2, 2, 2)  # residual blocks per encoder stage (ResNet-18 layout)
+    backbone: str = "resnet"          # resnet (from scratch) | efficientnet-lite0 (ImageNet-pretrained)
+    pretrained: bool = True           # efficientnet-lite0: start from the ImageNet weights
+    backbone_weights: str | None = None  # efficientnet-lite0: a state dict file; None: the package's
+    width: int = 32                   # resnet: channels of the first stage (ResNet-18 uses 64: half width)
+    blocks: tuple[int, ...] = (2, 2, 2, 2)  # resnet: residual blocks per encoder stage (ResNet-18 layout)
     decoder_width: int = 64
     num_objects: int = 1              # one output head (mask + xyz) per object
     patch_pnp: bool = False           # optional learned Patch-PnP head (allocentric 6D R + SITE)
@@ -30,6 +36,8 @@ class PoseModelConfig:
         if self.input_size % 32 != 0:
             raise ValueError(f"input_size must be a multiple of 32, got {self.input_size}")
         self.blocks = tuple(int(b) for b in self.blocks)
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
 
 
 @dataclass

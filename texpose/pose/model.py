@@ -1,10 +1,11 @@
-"""PoseNet: a small GDR-Net-style residual encoder-decoder.
+"""PoseNet: a GDR-Net-style encoder-decoder.
 
 Crop (B, 3, S, S) -> per object: visible-mask logits (B, 1, S/2, S/2) and NOCS xyz
-(B, 3, S/2, S/2) in [0, 1] (sigmoid). Encoder: a half-width ResNet-18 layout
-(a stride-2 stem, then stages of ``width`` x 1, 2, 4, 8 channels at S/4 .. S/32,
-BasicBlocks); decoder: bilinear upsampling with skip connections back to S/2. One output head per object,
-selected by ``obj_index`` (multi-object models). About 3.2 M parameters at width 32.
+(B, 3, S/2, S/2) in [0, 1] (sigmoid). Encoder (:mod:`texpose.pose.backbones`, ``backbone``):
+``resnet``, a half-width ResNet-18 layout trained from scratch (about 3.2 M parameters with
+the decoder at width 32), or ``efficientnet-lite0``, ImageNet-pretrained EfficientNet-Lite0 up to
+its stride-16 block (1.0 M parameters there). Decoder: bilinear upsampling with skip connections
+from every level back to S/2. One output head per object, selected by ``obj_index``.
 
 Optional Patch-PnP head (GDR-Net): from the (detached by default) maps and the
 crop's pixel coordinates, regress an allocentric 6D rotation and the
@@ -19,32 +20,19 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..geometry.rotations import rot6d_to_matrix
+from .backbones import EfficientNetLite, ResNetEncoder, conv_bn_relu, load_lite0_imagenet
 from .config import PoseModelConfig
 
 
-def _norm(c: int) -> nn.Module:
-    return nn.BatchNorm2d(c)
-
-
-class BasicBlock(nn.Module):
-    def __init__(self, cin: int, cout: int, stride: int = 1):
-        super().__init__()
-        self.c1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.b1 = _norm(cout)
-        self.c2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-        self.b2 = _norm(cout)
-        self.skip = None
-        if stride != 1 or cin != cout:
-            self.skip = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), _norm(cout))
-
-    def forward(self, x):
-        y = F.relu(self.b1(self.c1(x)), inplace=True)
-        y = self.b2(self.c2(y))
-        return F.relu(y + (x if self.skip is None else self.skip(x)), inplace=True)
-
-
-def _conv_bn_relu(cin: int, cout: int, k: int = 3, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), _norm(cout), nn.ReLU(inplace=True))
+def build_encoder(cfg: PoseModelConfig, pretrained: bool = True) -> nn.Module:
+    """The encoder of ``cfg.backbone``; ``pretrained`` loads ImageNet weights where it has them
+    (a model loaded from a checkpoint skips that: its weights come from the checkpoint)."""
+    if cfg.backbone == "resnet":
+        return ResNetEncoder(cfg.width, cfg.blocks)
+    if cfg.backbone == "efficientnet-lite0":
+        enc = EfficientNetLite(last_block=10)
+        return load_lite0_imagenet(enc, cfg.backbone_weights) if pretrained and cfg.pretrained else enc
+    raise ValueError(f"backbone {cfg.backbone!r}: not one of texpose.pose.config.BACKBONES")
 
 
 class PatchPnPHead(nn.Module):
@@ -52,8 +40,8 @@ class PatchPnPHead(nn.Module):
 
     def __init__(self, size: int, width: int = 64):
         super().__init__()
-        self.convs = nn.Sequential(_conv_bn_relu(6, width, 3, 2), _conv_bn_relu(width, width, 3, 2),
-                                   _conv_bn_relu(width, width, 3, 2))
+        self.convs = nn.Sequential(conv_bn_relu(6, width, 3, 2), conv_bn_relu(width, width, 3, 2),
+                                   conv_bn_relu(width, width, 3, 2))
         n = width * (size // 8) ** 2
         self.fc = nn.Sequential(nn.Linear(n, 256), nn.ReLU(inplace=True), nn.Linear(256, 9))
         with torch.no_grad():  # start at identity rotation, centred object, typical depth ratio 1.5
@@ -69,23 +57,16 @@ class PoseNet(nn.Module):
     """Built from a PoseModelConfig. forward(img (B,3,S,S), obj_index (B,) or None) -> dict with
     mask_logits (B, 1, s, s), xyz (B, 3, s, s) and, with the head, rot6d_allo (B, 6), site (B, 3)."""
 
-    def __init__(self, cfg: PoseModelConfig):
+    def __init__(self, cfg: PoseModelConfig, pretrained: bool = True):
         super().__init__()
         self.cfg = cfg
-        w = cfg.width
-        chans = [w * m for m in (1, 2, 4, 8)][:len(cfg.blocks)]
-        self.stem = _conv_bn_relu(3, w, 3, 2)  # S/2
-        stages, cin = [], w
-        for i, (c, n) in enumerate(zip(chans, cfg.blocks)):
-            blocks = [BasicBlock(cin, c, 2)] + [BasicBlock(c, c) for _ in range(n - 1)]
-            stages.append(nn.Sequential(*blocks))
-            cin = c
-        self.stages = nn.ModuleList(stages)
+        self.encoder = build_encoder(cfg, pretrained)
+        chans = self.encoder.channels  # finest (S/2) first
         d = cfg.decoder_width
-        # skip connections from the stem (S/2) and every stage but the last
-        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in [w] + chans])
-        self.refine = nn.ModuleList([_conv_bn_relu(d, d) for _ in chans])
-        self.out_conv = _conv_bn_relu(d, d)
+        # skip connections from every level; the coarsest one starts the decoder
+        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in chans])
+        self.refine = nn.ModuleList([conv_bn_relu(d, d) for _ in chans[:-1]])
+        self.out_conv = conv_bn_relu(d, d)
         self.head = nn.Conv2d(d, 4 * cfg.num_objects, 1)
         self.patch_pnp = PatchPnPHead(cfg.output_size) if cfg.patch_pnp else None
         s = cfg.output_size
@@ -102,11 +83,7 @@ class PoseNet(nn.Module):
         S = self.cfg.input_size
         if C != 3 or H != S or W != S:
             raise ValueError(f"PoseNet expects (B, 3, {S}, {S}) crops, got {tuple(img.shape)}")
-        x = self.stem(img.contiguous(memory_format=self._fmt))
-        feats = [x]
-        for st in self.stages:
-            x = st(x)
-            feats.append(x)
+        feats = self.encoder(img.contiguous(memory_format=self._fmt))
         y = self.lateral[-1](feats[-1])
         for i in range(len(feats) - 2, -1, -1):
             y = F.interpolate(y, size=feats[i].shape[-2:], mode="bilinear", align_corners=False)
@@ -125,6 +102,11 @@ class PoseNet(nn.Module):
             rot6d, site = self.patch_pnp(torch.cat([maps, self.coords.expand(B, -1, -1, -1)], 1))
             res["rot6d_allo"], res["site"] = rot6d, site
         return res
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        # checkpoints from before the encoder was its own module name its parts stem.*, stages.*
+        sd = {("encoder." + k if k.startswith(("stem.", "stages.")) else k): v for k, v in state_dict.items()}
+        return super().load_state_dict(sd, strict=strict, assign=assign)
 
 
 def site_targets(T_m2c: torch.Tensor, K_crop: torch.Tensor, size: int, diag: torch.Tensor) -> torch.Tensor:

@@ -103,9 +103,11 @@ class PoseTrainer:
         self.out = Path(out_dir)
         self.progress = progress
         cfg.model.num_objects = len(cfg.obj_ids)
+        ck = self.out / CKPT_NAME
+        from_checkpoint = (resume and ck.is_file()) or bool(cfg.init_checkpoint)
         with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
             torch.manual_seed(cfg.seed)
-            self.model = PoseNet(cfg.model).to(cfg.device)
+            self.model = PoseNet(cfg.model, pretrained=not from_checkpoint).to(cfg.device)
         # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.augment = Augmenter(cfg.augment)
@@ -113,7 +115,6 @@ class PoseTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.iteration, self.elapsed = 0, 0.0
         self.history: list[dict] = []
-        ck = self.out / CKPT_NAME
         if resume and ck.is_file():
             self._load_state(torch.load(ck, map_location=cfg.device, weights_only=False), full=True)
         elif cfg.init_checkpoint:
@@ -251,7 +252,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
 def model_from_checkpoint(ck: dict, device: str = "cpu") -> tuple[PoseNet, list[ObjectModel]]:
     mc = dict(ck["model_config"])
     mc["blocks"] = tuple(mc["blocks"])
-    model = PoseNet(PoseModelConfig(**mc)).to(device)
+    model = PoseNet(PoseModelConfig(**mc), pretrained=False).to(device)  # the weights are the checkpoint's
     model.load_state_dict(ck["model"])
     model.eval()
     return model, [ObjectModel.from_dict(d) for d in ck["objects"]]
