@@ -21,7 +21,7 @@ LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16},
         "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
         "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
-        "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
+        "finetune": {"minutes": None, "iterations": 40}, "report": {"overlay_frames": 2},
         "pseudo": {"max_evals": 40}, "threads": 1, "progress": False, "eval": {"calibration_min_images": 2}}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
 
@@ -324,12 +324,12 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
     m, t = _check_outputs(out, n_test_instances=4)
     assert set(t) == set(stages)
     # the loop improved what it can at these sizes: the learned texture is closer to the photos than the
-    # CAD colours (measured 15.4 vs 13.4 dB), and fine-tuning on the renders of it halved the
-    # translation error on those renders (82 -> 38 mm)
+    # CAD colours (measured 16.0 vs 13.9 dB), and fine-tuning on the renders of it cut the translation
+    # error on those renders by a third (44.8 -> 28.2 mm; 20 iterations: 34.1 mm)
     tex = m["loops_detail"][0]["texture"]["9"]
     assert tex["baked"] > tex["cad"] + 1.0, tex
     te = {tag: _on_own_renders(out, ck)["mean_te_mm"] for tag, ck in (("pre", "pretrain"), ("ft", "loop1/finetune"))}
-    assert te["ft"] < 0.8 * te["pre"], te
+    assert te["ft"] < 0.75 * te["pre"], te
     # run_info records the resolved tree: the stage configs carry the run's settings
     info = json.loads((out / "run_info_selfsup.json").read_text())["config"]
     assert info["pose"]["seed"] == 0 and info["pose"]["obj_ids"] == [9] and info["render"]["threads"] == 1
