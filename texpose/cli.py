@@ -27,8 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .bake.bake import BakeError
     from .data.io import DataError
     from .geometry.mesh import MeshError
+    from .render.runner import RenderError
 
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -37,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (DataError, MeshError, FileNotFoundError) as e:
+    except (DataError, MeshError, BakeError, RenderError, FileNotFoundError) as e:  # named, expected failures
         print(f"texpose {args.command}: error: {e}", file=sys.stderr)
         return 1
 

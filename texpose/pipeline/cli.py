@@ -164,16 +164,11 @@ def learn_bake_config(a: argparse.Namespace, base):
 
 
 def run_bake(a: argparse.Namespace) -> int:
-    from ..bake.bake import BakeError
-    from ..render.runner import RenderError
     from ..runinfo import set_threads
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     set_threads(a.threads)
-    try:
-        return _bake_demo(a) if a.dataset is None else _bake_dataset(a)
-    except (BakeError, RenderError) as e:
-        raise ConfigError(str(e)) from None  # a clear one-line error (texpose.cli), no traceback
+    return _bake_demo(a) if a.dataset is None else _bake_dataset(a)
 
 
 def _bake_demo(a: argparse.Namespace) -> int:

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..bake.bake import BakeConfig
-from ..config import ConfigError, default_of, from_dict, load_mapping, merge
+from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
 from ..pose.config import PoseModelConfig, PoseTrainConfig
 from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
@@ -292,8 +292,6 @@ def load_config(path: str | Path, overrides: dict | None = None) -> SelfSupConfi
     """Read a JSON or YAML config (``texpose run CONFIG``), with ``--set`` overrides on top."""
     path = Path(path)
     d = load_mapping(path)
-    if overrides:
-        from ..config import expand_dotted
-
-        d = merge(expand_dotted(d, str(path)) if isinstance(d, dict) else d, overrides)
+    if overrides and isinstance(d, dict):  # a file that is no mapping: config_from_dict says so
+        d = merge(expand_dotted(d, str(path)), overrides)
     return config_from_dict(d, where=str(path), base_dir=path.parent.resolve())

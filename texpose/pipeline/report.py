@@ -10,6 +10,7 @@ import numpy as np
 from ..data.io import write_image, write_json
 from ..data.results import read_results
 from .config import SelfSupConfig
+from .cache import config_key
 from .stages import Done, Run
 
 METRICS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s")
@@ -21,7 +22,7 @@ TOP_LEVEL = ("metrics.json", "results_syn.csv", "results_selfsup.csv", "results_
 def report(run: Run, ev0: Done, ev1: Done, loop_evs: list[Done], extra: dict) -> Done:
     """The report stage; ``loop_evs``: with several loops, every loop's evaluation (the last is ``ev1``)."""
     cfg = run.cfg
-    key = {"syn": ev0.hash, "selfsup": ev1.hash, "scheme": cfg.scheme, "report": vars(cfg.report),
+    key = {"syn": ev0.hash, "selfsup": ev1.hash, "scheme": cfg.scheme, "report": config_key(cfg.report),
            "out": str(Path(cfg.out).resolve())}
     if loop_evs:
         key["loops"] = [ev.hash for ev in loop_evs]
