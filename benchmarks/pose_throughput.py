@@ -3,7 +3,8 @@
 ``--compare layout`` (default): the former setting (NCHW activations, AdamW's per-parameter loop on a
 CPU: the baseline) against the fused AdamW, and the fused AdamW with NHWC (channels_last)
 activations, the default. ``--compare backbones``: the from-scratch ResNet encoder at 64 px (the
-baseline) against the ImageNet-pretrained EfficientNet-Lite0 at 64 and 128 px, and the ResNet at 128 px.
+baseline) against the ImageNet-pretrained EfficientNet-Lite0 at 64 and 128 px, and the ResNet at 128 px
+(with the full decoder, and with a narrower finest level: ``decoder_fine_width``).
 
     python benchmarks/pose_throughput.py [--compare layout|backbones] [--obj-id 1] [--iters 40] [--rounds 5]
                                          [--threads N] [--input-size 64] [--device cpu]
@@ -62,6 +63,10 @@ def main(argv=None) -> int:
                 "backbones": {"resnet, 64 px (default)": ({"input_size": 64}, True),
                               "efficientnet-lite0, 64 px": ({"input_size": 64, "backbone": "efficientnet-lite0"}, True),
                               "resnet, 128 px": ({"input_size": 128}, True),
+                              "resnet, 128 px, finest decoder level 32 ch": ({"input_size": 128,
+                                                                             "decoder_fine_width": 32}, True),
+                              "resnet, 128 px, finest decoder level 16 ch": ({"input_size": 128,
+                                                                             "decoder_fine_width": 16}, True),
                               "efficientnet-lite0, 128 px": ({"input_size": 128, "backbone": "efficientnet-lite0"},
                                                              True)}}[args.compare]
     banks = {size: synth_crops(casters[0].mesh, 256, size, np.random.default_rng(0), SynthConfig(views="upper"),

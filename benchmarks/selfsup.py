@@ -1,6 +1,7 @@
 """Self-supervision benchmark on real LM-O images (issue 6, the paper's Table 2 / Fig. 3 left).
 
     python benchmarks/selfsup.py [--obj-ids 1,5,9,12] [--preset tiny|cpu|gpu] [--threads 1] [--out DIR]
+                                 [--pose-model CKPT | --shared-model]
                                  [--set KEY=JSON ...] [--methods texpose,gt,pseudo]
 
 For each object, the images of ../shared/data/lmo scene 2 that show it (visib_fract > 0.1)
@@ -13,6 +14,9 @@ Per object the loop (`texpose.pipeline.run_selfsup`) runs as:
   (c) GT-fed loop: the same with the GT poses and masks of the train images (upper bound);
   (d) pseudo-pose: render-and-compare refined predictions as labels of the real crops.
 
+With ``--pose-model`` (one model of all the objects, `texpose train-pose` / benchmarks/pose_dataset.py)
+every object's (a) is that model restricted to the object, and no loop pretrains its own;
+``--shared-model`` has the first object's loop pretrain that model (of all ``--obj-ids``) for the others.
 (b), (c) and (d) share the pretrained model of (b) (``pose_model``), so every method starts from
 the same f_theta and sees the same jittered GT boxes. Every run is cached (a rerun skips what is
 done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) with the paper's
@@ -53,11 +57,13 @@ PRESETS = {  # config overrides (texpose/pipeline/config.py)
              "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
              "pseudo": {"max_evals": 40}},
     "cpu": {},
-    "gpu": {"device": "cuda", "pose": {"num_synth": 20000, "model": {"input_size": 128, "width": 64}, "minutes": 90.0},
+    "gpu": {"device": "cuda",  # the pose part is texpose train-pose --preset gpu (texpose.pose.config.pose_recipe)
+            "pose": {"num_synth": 4000, "model": {"input_size": 256, "backbone": "efficientnet-lite0"},
+                     "iterations": 30000, "batch_size": 64},
             "texture": {"pretrain": {"iters": 20000}, "train": {"iters": 20000}}, "bake": {"resolution": 1024},
             "render": {"device": "cuda", "frames": 2000, "cad_frames": 5000, "crop": {"size": 256}, "samples": 32,
                        "denoise": "oidn"},
-            "finetune": {"minutes": 45.0}},
+            "finetune": {"iterations": 10000}},
 }
 METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}
 CAL = "_cal"  # suffix: the same model with its label-free depth factor (config depth_calibration)
@@ -86,7 +92,7 @@ def _stage_result(out: Path, stage: str) -> dict:
 def train_stats(out: Path) -> dict:
     """Iterations and median crops/s of pretraining and of each loop's fine-tuning (their history.json).
 
-    Both are time-boxed, so these say how far a run got on this machine: (a) depends on them."""
+    With a wall-clock budget (``--set pose.minutes=15``) these say how far a run got on this machine."""
     stats = {}
     for h in [out / "pretrain" / "history.json"] + sorted(out.glob("loop*/finetune/history.json")):
         if h.is_file() and (rows := json.loads(h.read_text())):
@@ -106,6 +112,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                     help="config overrides, dotted for a stage's keys (e.g. pose.minutes=30)")
+    ap.add_argument("--pose-model", help="a train-pose checkpoint that knows the objects (one model of the dataset, "
+                    "e.g. benchmarks/pose_dataset.py's): every object's loop starts from it (restricted to the "
+                    "object) instead of pretraining its own")
+    ap.add_argument("--shared-model", action="store_true",
+                    help="one pretrained model of all --obj-ids (config pose_objects), trained by the first "
+                         "object's loop in OUT/PRESET/models (models_dir) and reused by the others")
     ap.add_argument("--dataset", default=str(LMO))
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_selfsup"))
     args = ap.parse_args(argv)
@@ -127,7 +139,9 @@ def main(argv=None) -> int:
     root = Path(args.out) / args.preset
     summary = _load_summary(root / "summary.json", {"preset": args.preset, "threads": args.threads,
                                                     "seed": args.seed, "max_images": args.max_images,
-                                                    "dataset": args.dataset, "overrides": overrides})
+                                                    "dataset": args.dataset, "overrides": overrides,
+                                                    "pose_model": args.pose_model,
+                                                    "shared_model": args.shared_model})
     for oid in obj_ids:
         train, test = split_images(ds, 2, oid, max_images=args.max_images)
         rec = summary["objects"].get(oid, {"methods": {}, "timings": {}})
@@ -138,8 +152,10 @@ def main(argv=None) -> int:
             d = merge({"dataset": args.dataset, "scene_id": 2, "obj_ids": [oid], "train_images": train,
                        "test_images": test, "out": str(out), "scheme": m, "threads": args.threads,
                        "seed": args.seed}, overrides)
-            if m != "texpose":
-                d["pose_model"] = pre_ck
+            if args.shared_model and not args.pose_model:
+                d.update(pose_objects=obj_ids, models_dir=str(root / "models"))
+            if m != "texpose" or args.pose_model:
+                d["pose_model"] = pre_ck if m != "texpose" else str(Path(args.pose_model).resolve())
             t0 = time.perf_counter()
             s = run_selfsup(config_from_dict(d, where=f"benchmark obj {oid} {m}"))
             wall = time.perf_counter() - t0

@@ -155,3 +155,26 @@ def test_error_sources_tells_a_depth_error_from_a_rotation_error(tmp_path, capsy
     assert (tmp_path / "bars.png").stat().st_size > 1000
     with pytest.raises(SystemExit, match="no selfsup run"):
         src.find_runs(str(tmp_path / "nothing"))
+
+
+def test_pose_dataset_tables_and_gpu_check_without_cuda(load_script, tmp_path, monkeypatch):
+    """benchmarks/pose_dataset.py: its markdown table and target line from hand-made metrics, and
+    --preset gpu on a machine without CUDA stops before any work with the reason."""
+    import torch
+
+    from texpose.runinfo import DeviceError
+
+    pd = load_script("benchmarks/pose_dataset.py")
+    per = {"5": {"add_s_recall": 0.02, "proj2d_recall": 0.1, "cm5deg5_recall": 0.0, "median_re_deg": 100.0,
+                 "median_depth_error": 0.2, "n": 10},
+           "9": {"add_s_recall": 0.30, "proj2d_recall": 0.5, "cm5deg5_recall": 0.1, "median_re_deg": 15.0,
+                 "median_depth_error": 0.02, "n": 20}}
+    md = pd.markdown(per, "t")
+    assert "| can (5) | 2.0 | 10.0 | 0.0 | 100.0 | 20.0 | 10 |" in md
+    assert "| **mean of 2** | 16.0 | 30.0 | 5.0 | 57.5 | 11.0 | 30 |" in md
+    line = pd.targets(per)
+    assert "mean ADD(-S) 16.0 % >= 25 %: NOT met" in line and "lowest 2.0" in line and "11.0 % <= 2.5 %: NOT met" in line
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(DeviceError, match="sees no CUDA device"):
+        pd.main(["--preset", "gpu", "--obj-ids", "9", "--out", str(tmp_path)])
+    assert not any(tmp_path.rglob("*.npz"))

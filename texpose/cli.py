@@ -31,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     from .data.io import DataError
     from .geometry.mesh import MeshError
     from .render.runner import RenderError
+    from .runinfo import DeviceError
 
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except (DataError, MeshError, BakeError, RenderError, FileNotFoundError) as e:  # named, expected failures
+    except (DataError, MeshError, BakeError, RenderError, DeviceError, FileNotFoundError) as e:  # named, expected failures
         print(f"texpose {args.command}: error: {e}", file=sys.stderr)
         return 1
 

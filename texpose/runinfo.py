@@ -3,6 +3,8 @@ library versions next to its outputs (``run_info.json``)."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import os
 import platform
 import sys
@@ -41,6 +43,27 @@ def to_jsonable(cfg: Any) -> Any:
     return cfg
 
 
+def key_hash(key: Any) -> str:
+    """Stable hash of a JSON-able key."""
+    s = json.dumps(to_jsonable(key), sort_keys=True, default=str)
+    return hashlib.sha256(s.encode()).hexdigest()[:16]
+
+
+#: config fields that change how fast a stage runs, not what it writes: left out of stage keys
+EXECUTION_ONLY = frozenset({"threads", "progress", "workers"})
+
+
+def config_key(cfg: Any) -> Any:
+    """A stage config (nested dataclasses) as its part of a stage key: every field but the
+    EXECUTION_ONLY ones, so that the key follows the config without a hand-typed list."""
+    d = to_jsonable(cfg)
+    if isinstance(d, dict):
+        return {k: config_key(v) for k, v in d.items() if k not in EXECUTION_ONLY}
+    if isinstance(d, list):
+        return [config_key(v) for v in d]
+    return d
+
+
 def write_run_info(out_dir: str | Path, stage: str, config: Any, seed: int | None,
                    extra: dict | None = None) -> Path:
     """Write ``OUT/run_info.json`` (or ``run_info_<stage>.json`` if one exists for another stage)."""
@@ -77,3 +100,21 @@ def set_threads(n: int | None = None) -> int:
 
     cv2.setNumThreads(n)
     return n
+
+
+class DeviceError(RuntimeError):
+    """A torch device this machine does not have (named, expected: the CLI prints it)."""
+
+
+def check_device(device: str) -> str:
+    """``device`` if torch can use it here, else a DeviceError that says why."""
+    import torch
+
+    if device == "cpu":
+        return device
+    if not device.startswith("cuda"):
+        raise DeviceError(f"device {device!r}: texpose runs on 'cpu' or 'cuda' ('cuda:N')")
+    if not torch.cuda.is_available():
+        raise DeviceError(f"device {device!r}: torch {torch.__version__} sees no CUDA device (a CPU build of torch "
+                          f"or no GPU on this machine); use --device cpu (and the cpu preset)")
+    return device

@@ -107,18 +107,19 @@ def test_evaluate_perturbed_known_amounts(lmo, lmo_scene):
 
 
 def test_evaluate_median_rotation_and_depth_ratio(lmo, lmo_scene):
-    """Estimates pushed back along z by known factors and turned by known angles: the medians."""
+    """Estimates pushed back or forth along z by known factors and turned by known angles: the medians."""
     ims = lmo_scene.image_ids[:9]
     ests = []
     for k, im in enumerate(ims):
         for g in lmo_scene.gt[im]:
             if g.obj_id == 9:
                 T = g.T_m2c.copy()
-                T[:3, 3] *= 1.0 + 0.01 * k  # z ratio 1.00 .. 1.08, median 1.04
+                T[:3, 3] *= 1.0 + (-1) ** k * 0.01 * k  # z ratios 0.93 .. 1.08, median 1.00; errors median 0.04
                 T[:3, :3] = T[:3, :3] @ axis_angle_to_matrix(np.array([0, 0, np.radians(2.0 * k)]))
                 ests.append(PoseEstimate(2, im, 9, 1.0, T))
     r = evaluate(lmo, ests, EvalConfig(im_ids=ims, obj_ids=[9])).per_object[9]
-    assert r["median_z_ratio"] == pytest.approx(1.04)
+    assert r["median_z_ratio"] == pytest.approx(1.00)
+    assert r["median_depth_error"] == pytest.approx(0.04)
     assert r["median_re_deg"] == pytest.approx(8.0, abs=0.05)  # BOP GT rotations are rounded
 
 

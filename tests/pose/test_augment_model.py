@@ -85,6 +85,18 @@ def test_network_shapes(size, objects, head):
             net(x)
 
 
+def test_narrow_finest_decoder_level():
+    """decoder_fine_width: the S/2 level (and the heads) at fewer channels; same outputs' shapes,
+    fewer parameters; None keeps the former layout (its checkpoints load)."""
+    wide = PoseNet(PoseModelConfig(input_size=128, patch_pnp=True))
+    narrow = PoseNet(PoseModelConfig(input_size=128, patch_pnp=True, decoder_fine_width=16)).eval()
+    assert narrow.lateral[0].out_channels == 16 and narrow.head.in_channels == 16 and wide.narrow is None
+    assert count_parameters(narrow) < count_parameters(wide)
+    out = narrow(torch.rand(2, 3, 128, 128))
+    assert out["xyz"].shape == (2, 3, 64, 64) and out["site"].shape == (2, 3)
+    assert not any(k.startswith("narrow.") for k in wide.state_dict())
+
+
 def test_width_gives_about_three_million_parameters():
     n = count_parameters(PoseNet(PoseModelConfig()))
     assert 2.5e6 < n < 3.5e6

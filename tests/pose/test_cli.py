@@ -110,7 +110,7 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     plain = tmp_path / "plain"
     assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",
                  "8", "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--threads", "1",
-                 "--quiet"]) == 0
+                 "--no-patch-pnp", "--quiet"]) == 0
     capsys.readouterr()
     assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop),
                  "--scene-id", "0", "--pose", "head", "--out", str(tmp_path / "x"), "--quiet"]) == 1

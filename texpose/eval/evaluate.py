@@ -22,11 +22,11 @@ from ..geometry.symmetry import symmetry_transforms
 from .pose_metrics import AdiMetric, add_error, auc, proj2d_error, re_te, recall, recall_curve
 
 # Bumped whenever evaluate()'s report changes, so that cached evaluations of the pipeline rerun
-# (2: median_re_deg and median_z_ratio).
-METRICS_VERSION = 2
+# (2: median_re_deg and median_z_ratio; 3: median_depth_error).
+METRICS_VERSION = 3
 # the per-object metrics that are also averaged over the objects (and shown by EvalReport.table)
 MEAN_KEYS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "mean_re_deg", "mean_te_mm",
-             "median_re_deg", "median_z_ratio")
+             "median_re_deg", "median_z_ratio", "median_depth_error")
 
 
 @dataclass
@@ -188,6 +188,7 @@ def evaluate(dataset: BopDataset, estimates: list[PoseEstimate], cfg: EvalConfig
             "mean_te_mm": over_found(np.mean, te),
             "median_re_deg": over_found(np.median, re),
             "median_z_ratio": over_found(np.median, z_ratio),
+            "median_depth_error": over_found(np.median, np.abs(z_ratio - 1.0)),  # |z_pred / z_gt - 1|
         }
         rep.curves[oid] = recall_curve(err / info.diameter, cfg.add_threshold)
     if rep.per_object:

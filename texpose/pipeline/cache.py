@@ -22,33 +22,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..data.io import read_json, write_json
-from ..runinfo import to_jsonable
+from ..runinfo import EXECUTION_ONLY, config_key, key_hash, to_jsonable  # noqa: F401 (the stages' keys)
 
 log = logging.getLogger(__name__)
 
 DONE = ".done.json"
 STARTED = ".started.json"
-
-
-def key_hash(key: Any) -> str:
-    """Stable hash of a JSON-able key."""
-    s = json.dumps(to_jsonable(key), sort_keys=True, default=str)
-    return hashlib.sha256(s.encode()).hexdigest()[:16]
-
-
-#: config fields that change how fast a stage runs, not what it writes: left out of stage keys
-EXECUTION_ONLY = frozenset({"threads", "progress", "workers"})
-
-
-def config_key(cfg: Any) -> Any:
-    """A stage config (nested dataclasses) as its part of a stage key: every field but the
-    EXECUTION_ONLY ones, so that the key follows the config without a hand-typed list."""
-    d = to_jsonable(cfg)
-    if isinstance(d, dict):
-        return {k: config_key(v) for k, v in d.items() if k not in EXECUTION_ONLY}
-    if isinstance(d, list):
-        return [config_key(v) for v in d]
-    return d
 
 
 def file_hash(path: str | Path) -> str:

@@ -30,7 +30,12 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--train-images", required=True, help="unlabelled train image ids '3,8,17' or a file of them")
     s.add_argument("--test-images", required=True, help="test image ids or a file of them (evaluation only)")
     s.add_argument("--out", required=True)
-    s.add_argument("--pose-model", help="a train-pose checkpoint of these objects: skip pretraining")
+    s.add_argument("--pose-model", help="a train-pose checkpoint that knows these objects (e.g. one model of the "
+                   "dataset: restricted to them): skip pretraining")
+    s.add_argument("--pose-objects", help="pretrain one model of these objects (e.g. all of the dataset's) and "
+                   "restrict it to --obj-ids, so runs of the others can reuse it (with --models-dir)")
+    s.add_argument("--models-dir", help="keep the pretraining (CAD renders + model) here, by its settings, shared "
+                   "by every run that pretrains alike (default: in OUT)")
     s.add_argument("--loops", type=int, default=1, help="repeats of stages 2-5 from the last fine-tuned model")
     s.add_argument("--scheme", choices=SCHEMES, default="texpose",
                    help="texpose (default); pseudo: pseudo-pose self-training baseline (render-and-compare "
@@ -70,7 +75,8 @@ def run_selfsup_cli(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split, "obj_ids": args.obj_ids,
          "train_images": args.train_images, "test_images": args.test_images, "out": args.out,
-         "pose_model": args.pose_model, "loops": args.loops, "scheme": args.scheme, "device": args.device,
+         "pose_model": args.pose_model, "pose_objects": args.pose_objects, "models_dir": args.models_dir,
+         "loops": args.loops, "scheme": args.scheme, "device": args.device,
          "threads": args.threads, "seed": args.seed, "progress": not args.quiet}
     extra = parse_overrides(args.set)
     clash = sorted(set(extra) & set(d))

@@ -28,10 +28,10 @@ larger ones:
 ===========================  ===========  ================================================
 key                          CPU default  larger settings for a GPU (``device: cuda``)
 ===========================  ===========  ================================================
-pose.num_synth               3000         20000 ray-cast crops per object
+pose.num_synth               3000         4000 ray-cast crops per object (256 px: 0.5 GB each)
 render.cad_frames            1000         5000 Blender renders of the CAD model (its own colours)
 pose.model.input_size/width  64 / 32      128 / 64 (or 256 / 64, GDR-Net's crop)
-pose.minutes                 15           60-120 (or ``pose.iterations`` with minutes null)
+pose.iterations              3000         30000 (``pose.minutes`` sets a wall-clock budget instead)
 texture.pretrain.iters       600          50000 (official E_pre)
 texture.train.iters          600          20000-138000 (official duck: ~138k)
 bake.resolution              512          1024
@@ -40,7 +40,7 @@ render.crop.size             128          256
 render.samples               8            32 with ``render.denoise: oidn``
 render.occluders             [0, 2]       primitives in front of the object per render
 render.emission              [0.5, 1.0]   share of the baked texture shown as unlit radiance
-finetune.minutes             10           30-60
+finetune.iterations          2000         10000
 ===========================  ===========  ================================================
 
 Blender renders on the CPU here; on a GPU machine set ``render.device: cuda`` (or optix).
@@ -54,7 +54,7 @@ from pathlib import Path
 
 from ..bake.bake import BakeConfig
 from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
-from ..pose.config import PoseModelConfig, PoseTrainConfig
+from ..pose.config import PoseTrainConfig, pose_recipe
 from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .refine import RefineConfig
@@ -103,8 +103,8 @@ class FinetuneConfig:
     """(5) Fine-tuning: the pretraining's settings (``pose.*``) with lr 1e-4, frozen batch-norm
     statistics and these budgets."""
 
-    minutes: float | None = 10.0
-    iterations: int = 3000                # used when minutes is null
+    minutes: float | None = None          # a wall-clock budget instead of iterations
+    iterations: int = 2000                # 8-15 min on 2 cores
     synth_crops: int | None = None        # ray-cast CAD crops per object mixed in; None: pose.num_synth (reused)
     cad_renders: bool = False             # texpose, gt: also mix in the pretraining renders of the CAD model
 
@@ -123,9 +123,10 @@ class ReportConfig:
 
 
 def _loop_pose() -> PoseTrainConfig:
-    """The loop's estimator: the Patch-PnP head (its translation halves the depth error on LM-O,
-    used by the hybrid pose), 3000 ray-cast crops from the upper hemisphere, 15 minutes."""
-    return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), minutes=15.0, num_synth=3000, views="upper")
+    """The loop's estimator: texpose train-pose's CPU recipe (:func:`~texpose.pose.config.pose_recipe`:
+    the Patch-PnP head, 3000 ray-cast crops from the upper hemisphere) for one object's run, so
+    3000 iterations (12-23 min on 2 cores at 70-139 crops/s)."""
+    return replace(pose_recipe("cpu"), iterations=3000)
 
 
 def _loop_texture() -> LearnConfig:
@@ -147,7 +148,12 @@ class SelfSupConfig:
     # method and run
     scheme: str = "texpose"              # texpose | pseudo (pseudo-pose self-training) | gt (upper bound)
     loops: int = 1                       # repeats of stages 2-5, each from the last fine-tuned model
-    pose_model: str | None = None        # skip pretraining: a train-pose checkpoint of these objects
+    pose_model: str | None = None        # skip pretraining: a train-pose checkpoint that knows these objects
+                                         # (one of more objects, e.g. of the whole dataset, is restricted to them)
+    pose_objects: list[int] | None = None  # objects the pretrained model learns (e.g. all of the dataset's,
+                                         # so runs of other objects reuse it); None: obj_ids
+    models_dir: str | None = None        # keep the pretraining (CAD renders + model) here, by its key, shared
+                                         # by every run that pretrains the same way; None: in OUT
     device: str = "cpu"                  # torch device of every stage (Blender's: render.device)
     threads: int = 1                     # torch / OpenCV / Blender threads
     seed: int = 0
@@ -167,8 +173,9 @@ class SelfSupConfig:
         """A validated copy whose stage configs carry the run-wide settings (RUN_OWNED): what
         the stages run, the cache keys hash and run_info records."""
         c = copy.deepcopy(self)
-        c.pose = replace(c.pose, obj_ids=list(c.obj_ids), device=c.device, seed=c.seed, threads=c.threads,
-                         model=replace(c.pose.model, num_objects=len(c.obj_ids)))
+        pre = list(c.pose_objects or c.obj_ids)
+        c.pose = replace(c.pose, obj_ids=pre, device=c.device, seed=c.seed, threads=c.threads,
+                         model=replace(c.pose.model, num_objects=len(pre)))
         c.texture = c.texture.with_run(c.device, c.seed, c.progress)
         c.bake = replace(c.bake, progress=c.progress)
         c.render = replace(c.render, threads=c.threads or 0)
@@ -180,8 +187,12 @@ class SelfSupConfig:
 
         ft = self.finetune
         n = self.pose.num_synth if ft.synth_crops is None else ft.synth_crops
-        return fine_tune_config(replace(self.pose, minutes=ft.minutes, iterations=ft.iterations, num_synth=n),
-                                init_checkpoint)
+        # the run's objects (stage (1) restricts a model of more); no scene renders: the loop's
+        # fine-tuning mixes its renders with the ray-cast crops only
+        return fine_tune_config(replace(self.pose, obj_ids=list(self.obj_ids), minutes=ft.minutes,
+                                        iterations=ft.iterations, num_synth=n,
+                                        model=replace(self.pose.model, num_objects=len(self.obj_ids)),
+                                        scenes=replace(self.pose.scenes, frames=0)), init_checkpoint)
 
     def validate(self, where: str = "config") -> "SelfSupConfig":
         errs = _errors(self)
@@ -214,6 +225,11 @@ def _errors(c: SelfSupConfig) -> list[str]:
         errs.append(f"predict.pose_mode {c.predict.pose_mode!r} needs pose.model.patch_pnp: true")
     if c.pose.views not in ("sphere", "upper"):
         errs.append(f"pose.views: {c.pose.views!r} not in sphere, upper")
+    if c.pose_objects is not None and not set(c.obj_ids) <= set(c.pose_objects):
+        errs.append(f"pose_objects: must hold every object of obj_ids, {sorted(set(c.obj_ids) - set(c.pose_objects))} "
+                    f"missing from {c.pose_objects}")
+    if c.pose_objects is not None and len(set(c.pose_objects)) != len(c.pose_objects):
+        errs.append(f"pose_objects: duplicates in {c.pose_objects}")
     if c.pose_model is None and c.pose.num_synth < 1:
         errs.append("pose.num_synth: must be >= 1 to pretrain (or give pose_model)")
     r = c.render
@@ -239,8 +255,9 @@ def _errors(c: SelfSupConfig) -> list[str]:
 
 #: keys of the stage configs that the run sets from its own (top-level) keys
 RUN_OWNED = {
-    **{f"pose.{k}": f"set by the run's top-level {k}" for k in ("obj_ids", "device", "seed", "threads")},
-    "pose.model.num_objects": "one head per object of obj_ids",
+    **{f"pose.{k}": f"set by the run's top-level {k}" for k in ("device", "seed", "threads")},
+    "pose.obj_ids": "set by the run's top-level pose_objects (or obj_ids)",
+    "pose.model.num_objects": "one head per object of pose_objects (or obj_ids)",
     "pose.fine_tune": "fine-tuning is stage (5): finetune.*",
     "pose.init_checkpoint": "the pretrained model is pose_model (or stage (1)'s)",
     **{f"texture.{s}.{k}": f"set by the run's top-level {k}" for s in ("pretrain", "train")
@@ -251,7 +268,8 @@ RUN_OWNED = {
     "render.crop.target": "the loop renders one object",
 }
 #: keys that hold paths (relative to a config file's folder)
-PATH_KEYS = ("dataset", "out", "pose_model", "render.backgrounds", "pose.augment.background_dir",
+PATH_KEYS = ("dataset", "out", "pose_model", "models_dir", "render.backgrounds", "pose.augment.background_dir",
+             "pose.scenes.cache_dir", "pose.scenes.backgrounds",
              "texture.train.vgg19_weights")
 #: keys of the flat config of earlier versions, and where they live now
 RENAMED = {

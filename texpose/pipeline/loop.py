@@ -2,7 +2,10 @@
 
 OUT/
   cad_render/obj_KKKKKK/     (1) Blender views of the CAD model with its own colours (random views, exact labels)
-  pretrain/                  (1) f_theta on them + ray-cast crops of the CAD models (or the given checkpoint)
+  pretrain/                  (1) f_theta on them + ray-cast crops of the CAD models (or the given checkpoint);
+                                 a model of more objects (pose_objects, or a given one) restricted to the run's
+  pose_model/                (1) that model of pose_objects, when it is one (with models_dir: cad_render-HASH/
+                                 and pose_model-HASH/ in models_dir, shared by runs that pretrain alike)
   loopK/labels/              (2) predicted poses + visible masks on the train images (jittered GT boxes);
                                  scheme 'gt': the GT poses + z-buffered GT masks (upper bound, the ONLY
                                  place ground truth feeds training)
@@ -50,11 +53,11 @@ def open_run(cfg: SelfSupConfig) -> S.Run:
         if missing:
             raise DataError(f"{scene.path / 'scene_camera.json'}: {name} {missing[:10]} are not images of "
                             f"scene {cfg.scene_id} ({len(scene.cameras)} images, ids {scene.image_ids[:5]}...)")
-    for oid in cfg.obj_ids:
+    for oid in sorted(set(cfg.obj_ids) | set(cfg.pose.obj_ids)):
         ds.model_path(oid)
     if ds.camera is None:
         raise DataError(f"{ds.root / 'camera.json'}: needed (image size)")
-    return S.Run(cfg, ds, StageRunner(out))
+    return S.Run(cfg, ds, StageRunner(out), StageRunner(Path(cfg.models_dir)) if cfg.models_dir else None)
 
 
 def run_selfsup(cfg: SelfSupConfig) -> dict:

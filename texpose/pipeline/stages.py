@@ -39,6 +39,7 @@ class Run:
     cfg: SelfSupConfig
     ds: BopDataset
     runner: StageRunner
+    models: StageRunner | None = None   # the shared models_dir of the pretraining stages, if any
 
     @property
     def base(self) -> dict:
@@ -47,13 +48,34 @@ class Run:
         return {"dataset": str(Path(c.dataset).resolve()), "scene_id": c.scene_id, "split": c.split,
                 "obj_ids": list(c.obj_ids), "seed": c.seed, "device": c.device}
 
+    @property
+    def model_base(self) -> dict:
+        """The part of the pretraining stages' keys: no real image is read, so no scene or split,
+        and their objects are in their own configs."""
+        c = self.cfg
+        return {"dataset": str(Path(c.dataset).resolve()), "seed": c.seed, "device": c.device}
+
     def stage(self, name: str, key: dict, fn: Callable[[Path], Any]) -> Done:
         """Run ``fn(stage_dir)`` unless current; its run_info records the key and the resolved tree."""
+        return Done(self.runner.run(name, key, self._recorded(name, key, fn)), key_hash(key))
+
+    def model_stage(self, name: str, key: dict, fn: Callable[[Path], Any]) -> Done:
+        """A pretraining stage: in OUT/name, or, with ``models_dir``, in models_dir/name-HASH (so runs
+        that pretrain alike share it and others do not overwrite it)."""
+        if self.models is None:
+            return self.stage(name, key, fn)
+        h = key_hash(key)
+        return Done(self.models.run(f"{name}-{h}", key, self._recorded(name, key, fn)), h)
+
+    def model_dir(self, name: str, key: dict) -> Path:
+        return self.dir(name) if self.models is None else self.models.stage_dir(f"{name}-{key_hash(key)}")
+
+    def _recorded(self, name: str, key: dict, fn: Callable[[Path], Any]) -> Callable[[Path], Any]:
         def wrapped(d: Path):
             write_run_info(d, name.replace("/", "_"), {"stage": name, "key": key, "config": to_jsonable(self.cfg)},
                            self.cfg.seed)
             return fn(d)
-        return Done(self.runner.run(name, key, wrapped), key_hash(key))
+        return wrapped
 
     def dir(self, name: str) -> Path:
         return self.runner.stage_dir(name)
@@ -75,25 +97,31 @@ def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
 
 
 def cad_renders(run: Run) -> dict[int, Done]:
-    """Per object, the CAD renders for pretraining (none with a given model or cad_frames 0)."""
+    """Per object of the pretraining, the CAD renders (none with a given model or cad_frames 0)."""
     cfg, out = run.cfg, {}
     if cfg.pose_model or cfg.render.cad_frames == 0:
         return out
-    for oid in cfg.obj_ids:
+    for oid in cfg.pose.obj_ids:
         name = f"cad_render/obj_{oid:06d}"
-        job = cad_render_job(cfg, run.ds, oid, run.dir(name))
-        out[oid] = run.stage(name, {**run.base, "job": config_key(job)}, lambda d, job=job: render(cfg, job))
+        key = {**run.model_base, "job": config_key(replace(cad_render_job(cfg, run.ds, oid, Path()), out_dir=""))}
+        job = cad_render_job(cfg, run.ds, oid, run.model_dir(name, key))
+        out[oid] = run.model_stage(name, key, lambda d, job=job: render(cfg, job))
     return out
 
 
 def pretrain(run: Run, cad: dict[int, Done]) -> Done:
-    """(1) f_theta on the CAD renders and ray-cast crops of the CAD models, or the given model."""
+    """(1) f_theta on the CAD renders and ray-cast crops of the CAD models, or the given model;
+    one of more objects than the run's (``pose_objects``, or a given one) restricted to them."""
     cfg = run.cfg
     if cfg.pose_model:
         key = {**run.base, "pose_model": str(Path(cfg.pose_model).resolve()), "sha": file_hash(cfg.pose_model)}
-        return run.stage("pretrain", key, lambda d: given_model(cfg))
-    key = {**run.base, "pose": config_key(cfg.pose), "cad_renders": [cad[o].hash for o in sorted(cad)]}
-    return run.stage("pretrain", key, lambda d: train(cfg, run.ds, cfg.pose, d, _chunks(cad)))
+        return run.stage("pretrain", key, lambda d: given_model(cfg, d))
+    key = {**run.model_base, "pose": config_key(cfg.pose), "cad_renders": [cad[o].hash for o in sorted(cad)]}
+    if run.models is None and list(cfg.pose.obj_ids) == list(cfg.obj_ids):
+        return run.stage("pretrain", key, lambda d: train(cfg, run.ds, cfg.pose, d, _chunks(cad)))
+    full = run.model_stage("pose_model", key, lambda d: train(cfg, run.ds, cfg.pose, d, _chunks(cad)))
+    return run.stage("pretrain", {**run.base, "pose_model": full.hash},
+                     lambda d: restricted(full.result["checkpoint"], list(cfg.obj_ids), d))
 
 
 def train(cfg: SelfSupConfig, ds: BopDataset, tc, d: Path, chunks: list[str], pretrain: dict | None = None,
@@ -115,16 +143,36 @@ def train(cfg: SelfSupConfig, ds: BopDataset, tc, d: Path, chunks: list[str], pr
     return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
 
 
-def given_model(cfg: SelfSupConfig) -> dict:
-    from ..pose.train import load_checkpoint
+def given_model(cfg: SelfSupConfig, d: Path) -> dict:
+    """The given train-pose checkpoint, restricted to the run's objects if it knows more."""
+    return {**restricted(cfg.pose_model, list(cfg.obj_ids), d), "given": True}
 
-    ck = load_checkpoint(cfg.pose_model)
-    if list(ck["obj_ids"]) != list(cfg.obj_ids):
-        raise DataError(f"{cfg.pose_model}: the checkpoint knows objects {ck['obj_ids']}, the run asks for "
-                        f"{list(cfg.obj_ids)} (same ids in the same order)")
-    # the ray-cast crops it was trained on, when they lie beside it (a pretrain/ folder of this pipeline)
-    cache = next(Path(cfg.pose_model).resolve().parent.glob("synth_crops_*.npz"), None)
-    return {"checkpoint": str(Path(cfg.pose_model).resolve()), "synth_cache": str(cache or ""), "given": True}
+
+def restricted(checkpoint: str | Path, obj_ids: list[int], d: Path) -> dict:
+    """A checkpoint and the ray-cast crops beside it (what the fine-tuning reuses) for ``obj_ids``:
+    the files themselves when they are its objects, else OUT/pretrain/checkpoint.pt with only
+    their heads (:func:`~texpose.pose.train.select_objects`) and only their crops."""
+    import torch
+
+    from ..data.io import atomic_path
+    from ..pose.bank import CropBank
+    from ..pose.train import load_checkpoint, select_objects
+
+    src = Path(checkpoint).resolve()
+    ck = load_checkpoint(src)
+    cache = next(src.parent.glob("synth_crops_*.npz"), None)
+    if list(ck["obj_ids"]) == obj_ids:
+        return {"checkpoint": str(src), "synth_cache": str(cache or "")}
+    try:
+        sub = select_objects(ck, obj_ids)
+    except DataError as e:
+        raise DataError(f"{src}: {e}") from None
+    with atomic_path(d / "checkpoint.pt") as tmp:
+        torch.save(sub, tmp)
+    if cache is not None:
+        CropBank.load(cache).select([ck["obj_ids"].index(o) for o in obj_ids]).save(d / cache.name)
+    return {"checkpoint": str(d / "checkpoint.pt"), "synth_cache": str(d / cache.name) if cache else "",
+            "selected_from": str(src)}
 
 
 # ---------------------------------------------------------------- (2) labels of the train images

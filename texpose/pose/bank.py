@@ -54,6 +54,16 @@ class CropBank:
             kw[f.name] = np.concatenate(vals)
         return cls(**kw)
 
+    def select(self, obj_indices: list[int]) -> "CropBank":
+        """The crops of these objects (indices into the old obj_ids), re-indexed 0.. in that order."""
+        remap = np.full(int(self.obj_index.max(initial=0)) + 1, -1, np.int64)
+        remap[np.asarray(obj_indices, np.int64)] = np.arange(len(obj_indices))
+        new = remap[self.obj_index]
+        keep = new >= 0
+        kw = {f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[keep]) for f in fields(self)}
+        kw["obj_index"] = new[keep]
+        return CropBank(**kw)
+
     def save(self, path: str | Path) -> None:
         arrs = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
         with atomic_path(path) as tmp:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .scenes import SceneRenderConfig
+
 
 BACKBONES = ("resnet", "efficientnet-lite0")
 
@@ -22,6 +24,8 @@ class PoseModelConfig:
     width: int = 32                   # resnet: channels of the first stage (ResNet-18 uses 64: half width)
     blocks: tuple[int, ...] = (2, 2, 2, 2)  # resnet: residual blocks per encoder stage (ResNet-18 layout)
     decoder_width: int = 64
+    decoder_fine_width: int | None = None  # channels of the finest (S/2) decoder level; None: decoder_width
+                                           # (at 128 px its two 3x3 convolutions cost more than the encoder)
     num_objects: int = 1              # one output head (mask + xyz) per object
     patch_pnp: bool = False           # optional learned Patch-PnP head (allocentric 6D R + SITE)
     patch_pnp_detach: bool = True     # head input detached from the maps (FACTS: end-to-end wrecks xyz early)
@@ -66,8 +70,9 @@ class PoseTrainConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     batch_size: int = 32
-    iterations: int = 20000           # iteration budget (used when minutes is None)
-    minutes: float | None = None      # wall-clock budget; the anneal ends exactly there
+    iterations: int = 20000           # iteration budget (used when minutes is None): results do not
+                                      # depend on the machine's speed
+    minutes: float | None = None      # wall-clock budget instead; the anneal ends exactly there
     flat_fraction: float = 0.5        # share of the budget at constant lr before the cosine
     w_mask: float = 1.0
     w_xyz: float = 1.0
@@ -85,7 +90,32 @@ class PoseTrainConfig:
     views: str = "sphere"             # rotations of the ray-cast crops: uniform, or "upper" (camera above the
                                       # model's xy plane: LineMOD / BOP PBR convention, model +z up)
     depth_mm: tuple[float, float] = (550.0, 1250.0)  # object distances of the ray-cast crops (LM-O range)
-    crops_per_instance: int = 2       # crops of each GT instance of a BOP training dataset
+    workers: int = 0                  # processes that ray cast the crops (0: every core; the crops are the same)
+    crops_per_instance: int = 2       # crops of each GT instance of a BOP training dataset (and of the scenes)
+    scenes: SceneRenderConfig = field(default_factory=SceneRenderConfig)  # Blender scene renders (frames 0: none)
+
+
+PRESETS = ("cpu", "gpu")
+
+
+def pose_recipe(preset: str = "cpu") -> PoseTrainConfig:
+    """The recommended training of `texpose train-pose` (its defaults) and the loop's pretraining.
+
+    cpu: 64 px crops, 32 x 32 maps, the from-scratch half-width ResNet-18 (on 2 cores it beat the
+    ImageNet-pretrained EfficientNet-Lite0 at equal time, docs/experiments.md), the Patch-PnP head
+    (its translation, used by the hybrid pose, halves the depth error), 3000 ray-cast crops per
+    object from the upper hemisphere (LineMOD / BOP PBR views, model +z up), 8000 iterations of 32
+    (31-61 min on 2 cores, which ran at 70-139 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128 maps,
+    the pretrained encoder, 4000 crops per object (0.5 GB each at 256 px, in memory), batch 64,
+    30000 iterations.
+    """
+    if preset == "cpu":
+        return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), num_synth=3000, views="upper",
+                               iterations=8000)
+    if preset == "gpu":
+        return PoseTrainConfig(model=PoseModelConfig(input_size=256, backbone="efficientnet-lite0", patch_pnp=True),
+                               num_synth=4000, views="upper", iterations=30000, batch_size=64, device="cuda")
+    raise ValueError(f"pose preset must be one of {PRESETS}, got {preset!r}")
 
 
 def fine_tune_config(cfg: PoseTrainConfig, init_checkpoint: str) -> PoseTrainConfig:

@@ -62,12 +62,15 @@ class PoseNet(nn.Module):
         self.cfg = cfg
         self.encoder = build_encoder(cfg, pretrained)
         chans = self.encoder.channels  # finest (S/2) first
-        d = cfg.decoder_width
+        d, f = cfg.decoder_width, cfg.decoder_fine_width or cfg.decoder_width
+        width = [f] + [d] * (len(chans) - 1)  # per level, finest first
         # skip connections from every level; the coarsest one starts the decoder
-        self.lateral = nn.ModuleList([nn.Conv2d(c, d, 1) for c in chans])
-        self.refine = nn.ModuleList([conv_bn_relu(d, d) for _ in chans[:-1]])
-        self.out_conv = conv_bn_relu(d, d)
-        self.head = nn.Conv2d(d, 4 * cfg.num_objects, 1)
+        self.lateral = nn.ModuleList([nn.Conv2d(c, w, 1) for c, w in zip(chans, width)])
+        self.refine = nn.ModuleList([conv_bn_relu(w, w) for w in width[:-1]])
+        # a narrower finest level: d -> f channels before upsampling to it (absent when f == d)
+        self.narrow = nn.Conv2d(d, f, 1) if f != d else None
+        self.out_conv = conv_bn_relu(f, f)
+        self.head = nn.Conv2d(f, 4 * cfg.num_objects, 1)
         self.patch_pnp = PatchPnPHead(cfg.output_size) if cfg.patch_pnp else None
         s = cfg.output_size
         g = (torch.arange(s, dtype=torch.float32) + 0.5) / s - 0.5
@@ -86,6 +89,8 @@ class PoseNet(nn.Module):
         feats = self.encoder(img.contiguous(memory_format=self._fmt))
         y = self.lateral[-1](feats[-1])
         for i in range(len(feats) - 2, -1, -1):
+            if i == 0 and self.narrow is not None:
+                y = self.narrow(y)
             y = F.interpolate(y, size=feats[i].shape[-2:], mode="bilinear", align_corners=False)
             y = self.refine[i](y + self.lateral[i](feats[i]))
         out = self.head(self.out_conv(y)).reshape(B, self.cfg.num_objects, 4, *y.shape[-2:])

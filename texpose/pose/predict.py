@@ -24,6 +24,7 @@ from ..data.bop import BopDataset, BopScene
 from ..data.io import DataError, read_json, write_image, write_json
 from ..data.results import PoseEstimate, read_results, write_results
 from .crops import input_and_output_crops, jitter_bbox, paste_mask
+from ..runinfo import check_device
 from .model import decode_site
 from .pnp import PnPConfig, pose_from_maps
 from .train import load_checkpoint, model_from_checkpoint
@@ -96,10 +97,12 @@ class PosePredictor:
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", mode: str = "pnp",
                  pnp: PnPConfig = PnPConfig()):
-        if mode not in POSE_MODES:
-            raise ValueError(f"pose mode must be one of {POSE_MODES}, got {mode!r}")
-        ck = load_checkpoint(checkpoint, device)
+        if mode not in POSE_MODES + ("auto",):
+            raise ValueError(f"pose mode must be one of {POSE_MODES} or 'auto', got {mode!r}")
+        ck = load_checkpoint(checkpoint, check_device(device))
         self.model, objects = model_from_checkpoint(ck, device)
+        if mode == "auto":  # R from PnP, t from the head: the best of the three on LM-O (benchmarks/pose_modes.py)
+            mode = "pnp" if self.model.patch_pnp is None else "hybrid"
         if mode != "pnp" and self.model.patch_pnp is None:
             raise DataError(f"{checkpoint}: mode {mode!r} needs a model trained with the Patch-PnP head")
         self.objects = {o.obj_id: o for o in objects}

@@ -1,6 +1,7 @@
 """High-level training from datasets (what `texpose train-pose` and the self-supervision loop call)."""
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -8,10 +9,11 @@ import numpy as np
 
 from ..data.bop import BopDataset
 from ..data.io import DataError
+from ..runinfo import check_device
 from .bank import CropBank
 from .config import PoseModelConfig, PoseTrainConfig
 from .objects import ObjectModel
-from .synth import SynthConfig, synth_crops
+from .synth import SynthConfig, synth_bank
 
 
 def load_objects(dataset: BopDataset, obj_ids: list[int]):
@@ -39,7 +41,8 @@ def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
 
 def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
     """File name of the ray-cast crops of a training run in its folder (reused by a fine-tune)."""
-    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_s{cfg.seed}.npz"
+    # v2: each crop from its own generator (synth_bank), the same with any number of workers
+    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_s{cfg.seed}_v2.npz"
 
 
 def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
@@ -47,11 +50,14 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                train_scenes: list[int] | None = None, resume: bool = True, progress: bool = True) -> Path:
     """Train (or fine-tune, with cfg.init_checkpoint) on ``cfg.num_synth`` ray-cast crops per object
     of ``dataset``'s CAD models (camera from the dataset, views and distances from ``cfg``; cached
-    in OUT) plus ``cfg.crops_per_instance`` crops of each GT instance of ``train_dataset``.
+    in OUT), ``cfg.crops_per_instance`` crops of each instance of ``cfg.scenes.frames`` Blender
+    scene renders of the objects together (cached by their job, :mod:`texpose.pose.scenes`) and of
+    each GT instance of ``train_dataset``.
     Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint."""
     from .bop_source import bop_crops
     from .train import PoseTrainer, load_checkpoint
 
+    check_device(cfg.device)  # before minutes of ray casting
     ds = BopDataset(dataset)
     out = Path(out_dir)
     if cfg.init_checkpoint:
@@ -68,10 +74,19 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
         if resume and cache.is_file():
             banks.append(CropBank.load(cache))
         else:
-            sb = CropBank.concat([synth_crops(c.mesh, cfg.num_synth, S, rng, synth, i, o.syms, c, progress)
-                                  for i, (o, c) in enumerate(zip(objs, casters))])
+            workers = cfg.workers or len(os.sched_getaffinity(0))
+            sb = synth_bank([c.mesh for c in casters], [o.syms for o in objs], cfg.num_synth, S, cfg.seed, synth,
+                            workers, progress)
             sb.save(cache)
             banks.append(sb)
+    if cfg.scenes.frames > 0:
+        from .scenes import render_scenes
+
+        root = render_scenes(ds, list(cfg.obj_ids), cfg.scenes, cfg.depth_mm, cfg.seed, out, cfg.threads, progress)
+        sds = BopDataset(root)
+        banks.append(bop_crops(sds, sds.scene_ids("train_pbr"), objs, casters, S, rng, "train_pbr",
+                               cfg.crops_per_instance, zoom_shift=cfg.zoom_shift, zoom_scale=cfg.zoom_scale,
+                               pad_scale=cfg.model.pad_scale, progress=progress))
     if train_dataset is not None:
         tds = BopDataset(train_dataset)
         scenes = train_scenes or tds.scene_ids(train_split)

@@ -153,17 +153,62 @@ def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbo
                 mask=mask_full, xyz=xyz, K_crop=crop_in.K(cam_K), T_m2c=T_sym)
 
 
+def _one_crop(caster: MeshRaycaster, box: NocsBox, input_size: int, rng: np.random.Generator, cfg: SynthConfig,
+              syms: np.ndarray | None) -> dict:
+    T = sample_pose(rng, cfg)
+    bbox = jitter_bbox(projected_bbox(caster.mesh, T, cfg.cam_K), rng, cfg.zoom_shift, cfg.zoom_scale)
+    return render_crop(caster, T, cfg.cam_K, bbox, input_size, box, rng, cfg, syms)
+
+
 def synth_crops(mesh: Mesh, n: int, input_size: int, rng: np.random.Generator, cfg: SynthConfig = SynthConfig(),
                 obj_index: int = 0, syms: np.ndarray | None = None, caster: MeshRaycaster | None = None,
                 progress: bool = True) -> CropBank:
     """``n`` ray-cast crops of ``mesh`` (random poses, dynamic zoom-in jitter of the box)."""
     caster = caster or MeshRaycaster(mesh)
     box = NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max)
-    K = cfg.cam_K
-    recs = []
-    for _ in tqdm(range(n), desc="ray-cast crops", disable=not progress, leave=False):
-        T = sample_pose(rng, cfg)
-        bbox = jitter_bbox(projected_bbox(mesh, T, K), rng, cfg.zoom_shift, cfg.zoom_scale)
-        recs.append(render_crop(caster, T, K, bbox, input_size, box, rng, cfg, syms))
-    st = {k: np.stack([r[k] for r in recs]) for k in recs[0]}
-    return CropBank(obj_index=np.full(n, obj_index, np.int64), **st)
+    recs = [_one_crop(caster, box, input_size, rng, cfg, syms)
+            for _ in tqdm(range(n), desc="ray-cast crops", disable=not progress, leave=False)]
+    return _bank(recs, np.full(n, obj_index, np.int64))
+
+
+def _bank(recs: list[dict], obj_index: np.ndarray) -> CropBank:
+    return CropBank(obj_index=obj_index, **{k: np.stack([r[k] for r in recs]) for k in recs[0]})
+
+
+# ---------------------------------------------------------------- many objects, many processes
+_WORK: dict = {}  # per worker process: the meshes and settings of synth_bank, its casters (built lazily)
+
+
+def _init_worker(meshes, syms, input_size, cfg, seed):
+    _WORK.clear()
+    _WORK.update(meshes=meshes, syms=syms, size=input_size, cfg=cfg, seed=seed, casters={})
+
+
+def _crop_job(item: tuple[int, int]) -> dict:
+    """Crop ``k`` of object ``i``: its own generator, so a crop does not depend on the others or the workers."""
+    i, k = item
+    w = _WORK
+    if i not in w["casters"]:
+        w["casters"][i] = MeshRaycaster(w["meshes"][i])
+    mesh = w["meshes"][i]
+    return _one_crop(w["casters"][i], NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max), w["size"],
+                     np.random.default_rng([w["seed"], i, k]), w["cfg"], w["syms"][i])
+
+
+def synth_bank(meshes: list[Mesh], syms: list[np.ndarray | None], n: int, input_size: int, seed: int,
+               cfg: SynthConfig = SynthConfig(), workers: int = 1, progress: bool = True) -> CropBank:
+    """``n`` ray-cast crops of each mesh (obj_index = its position), crop ``k`` of mesh ``i`` drawn
+    from ``default_rng([seed, i, k])``: the same bank with any number of worker processes (at
+    256 px one core casts ~12 crops/s, so a GPU machine's cores matter)."""
+    items = [(i, k) for i in range(len(meshes)) for k in range(n)]
+    args = (meshes, syms, input_size, cfg, seed)
+    bar = dict(total=len(items), desc="ray-cast crops", disable=not progress, leave=False)
+    if workers <= 1:
+        _init_worker(*args)
+        recs = [_crop_job(it) for it in tqdm(items, **bar)]
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("fork").Pool(workers, _init_worker, args) as pool:  # fork: meshes are not re-sent
+            recs = list(tqdm(pool.imap(_crop_job, items, chunksize=16), **bar))
+    return _bank(recs, np.array([i for i, _ in items], np.int64))

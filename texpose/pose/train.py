@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..data.io import DataError, atomic_path, write_json
 from ..geometry.rotations import egocentric_to_allocentric, rot6d_to_matrix
-from ..runinfo import set_threads, to_jsonable, write_run_info
+from ..runinfo import check_device, set_threads, to_jsonable, write_run_info
 from .augment import Augmenter
 from .bank import CropBank
 from .config import AugmentConfig, PoseModelConfig, PoseTrainConfig
@@ -97,8 +97,7 @@ class PoseTrainer:
             raise DataError("the training crop bank is empty")
         if bank.rgb.shape[1] != cfg.model.input_size:
             raise ValueError(f"crops are {bank.rgb.shape[1]} px, the model expects {cfg.model.input_size}")
-        if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-            raise RuntimeError("device 'cuda' requested but torch sees no CUDA device")
+        check_device(cfg.device)
         self.cfg, self.objects, self.bank = cfg, objects, bank
         self.out = Path(out_dir)
         self.progress = progress
@@ -179,18 +178,21 @@ class PoseTrainer:
         self.out.mkdir(parents=True, exist_ok=True)
         write_run_info(self.out, "train_pose", cfg, cfg.seed,
                        extra={"n_crops": len(self.bank), "parameters": count_parameters(self.model)})
-        total = None if cfg.minutes is not None else cfg.iterations
-        bar = tqdm(total=total, initial=self.iteration if total else 0, desc="train-pose",
-                   disable=not self.progress, unit="it")
+        # the bar counts the budget: iterations, or seconds of a wall-clock budget (so both show an ETA)
+        timed = cfg.minutes is not None
+        bar = tqdm(total=round(60 * cfg.minutes) if timed else cfg.iterations,
+                   initial=round(self.elapsed) if timed else self.iteration, desc="train-pose",
+                   disable=not self.progress, unit="s" if timed else "it")
         last_ck = time.monotonic()
         win_t, win_n = time.monotonic(), 0
         while self.progress_fraction() < 1.0:
             t0 = time.monotonic()
             terms = self.step()
-            self.elapsed += time.monotonic() - t0
+            dt = time.monotonic() - t0
+            self.elapsed += dt
             self.iteration += 1
             win_n += cfg.batch_size
-            bar.update(1)
+            bar.update(dt if timed else 1)
             if self.iteration % cfg.log_every == 0 or self.progress_fraction() >= 1.0:
                 rate = win_n / max(time.monotonic() - win_t, 1e-9)
                 win_t, win_n = time.monotonic(), 0
@@ -258,15 +260,24 @@ def model_from_checkpoint(ck: dict, device: str = "cpu") -> tuple[PoseNet, list[
     return model, [ObjectModel.from_dict(d) for d in ck["objects"]]
 
 
-def train_config_from_dict(d: dict) -> PoseTrainConfig:
-    """Inverse of to_jsonable for a PoseTrainConfig (used to resume with the same settings)."""
-    d = dict(d)
-    m = dict(d.pop("model"))
-    m["blocks"] = tuple(m["blocks"])
-    a = dict(d.pop("augment"))
-    a["blur_sigma"] = tuple(a["blur_sigma"])
-    return PoseTrainConfig(model=PoseModelConfig(**m), augment=AugmentConfig(**a), **d)
+def select_objects(ck: dict, obj_ids: list[int]) -> dict:
+    """The checkpoint ``ck`` of a multi-object model restricted to ``obj_ids`` (any subset of its
+    objects, in the given order): their output channels of the per-object head; encoder, decoder
+    and Patch-PnP head are shared by all objects and kept. Weights only (no optimiser state): a
+    model to predict with or to fine-tune from (``init_checkpoint``)."""
+    known = list(ck["obj_ids"])
+    missing = [o for o in obj_ids if o not in known]
+    if missing or not obj_ids:
+        raise DataError(f"the pose model knows objects {known}; {missing or 'no object'} asked for")
+    idx = [known.index(o) for o in obj_ids]
+    ch = torch.tensor([4 * i + c for i in idx for c in range(4)])  # head output: (objects, 4) channels
+    model = dict(ck["model"])
+    model["head.weight"], model["head.bias"] = model["head.weight"][ch], model["head.bias"][ch]
+    objects = {d["obj_id"]: d for d in ck["objects"]}
+    return {"model": model, "model_config": {**ck["model_config"], "num_objects": len(obj_ids)},
+            "obj_ids": list(obj_ids), "objects": [objects[o] for o in obj_ids],
+            "selected_from": {"obj_ids": known, "iteration": ck.get("iteration")}}
 
 
-__all__ = ["PoseTrainer", "pose_losses", "lr_factor", "load_checkpoint", "model_from_checkpoint",
-           "train_config_from_dict", "plot_history", "batch_tensors", "freeze_batchnorm"]
+__all__ = ["PoseTrainer", "pose_losses", "lr_factor", "load_checkpoint", "model_from_checkpoint", "select_objects",
+           "plot_history", "batch_tensors", "freeze_batchnorm"]

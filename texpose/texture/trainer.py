@@ -19,7 +19,7 @@ import torch
 
 from ..data.io import atomic_path
 from ..geometry.mesh import Mesh
-from ..runinfo import write_run_info
+from ..runinfo import check_device, write_run_info
 from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
 from .config import FieldConfig, PretrainConfig, TextureConfig
 from .field import TextureField, build_field
@@ -95,7 +95,7 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
     :func:`texpose.texture.data.synthetic_views_from_bop` on a Blender-rendered scene.
     """
     cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, cfg.device))  # the run info records what ran
-    dev = torch.device(cfg.device)
+    dev = torch.device(check_device(cfg.device))
     out = Path(out_dir) if out_dir is not None else None
     ckpt = out / "pretrain.pt" if out is not None else None
     rng = np.random.default_rng(cfg.seed)
@@ -198,7 +198,7 @@ class TextureTrainer:
                  out_dir: str | Path | None = None):
         self.cfg = cfg = replace(cfg, bf16=resolve_bf16(cfg.bf16, cfg.device))  # the run info records what ran
         self.ds = dataset
-        self.dev = torch.device(cfg.device)
+        self.dev = torch.device(check_device(cfg.device))
         self.out = Path(out_dir) if out_dir is not None else None
         with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
             torch.manual_seed(cfg.seed)

@@ -1,0 +1,74 @@
+"""Blender scene renders of a dataset's objects together: the estimator's photoreal training data.
+
+The role of BOP's PBR renders: full frames of the dataset's camera with several of its CAD models
+at once (the first at the LM-O distances seen from the upper hemisphere, the others scattered
+around it at random rotations without intersecting, so they occlude each other), the recipe's
+background and light (``hdri``: the bundled HDRIs; ``room``), random occluders, exact labels from
+the render toolkit (amodal boxes, visible masks). :func:`texpose.pose.bop_source.bop_crops` crops
+each visible instance with dynamic zoom-in box noise, as on the real images.
+
+Rendering is an artifact cached by its job: the folder name is the hash of everything that makes
+the images (:func:`~texpose.runinfo.config_key` of the job without its output folder), so every
+training run with the same settings reuses the same renders, and an interrupted render resumes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from ..data.bop import BopDataset
+from ..data.io import DataError
+from ..render.spec import (CameraSpec, CropSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RandomViews,
+                           RecipeSpec, RenderSettings)
+from ..runinfo import config_key, key_hash
+
+
+@dataclass
+class SceneRenderConfig:
+    """Scene renders mixed into training (``frames`` 0: none)."""
+
+    frames: int = 0                      # full frames; each gives ``objects_per_frame`` instances
+    objects_per_frame: int = 4           # the dataset's objects drawn with replacement
+    recipe: str = "hdri"                 # hdri | room | images | plain (blender_scenes/)
+    backgrounds: str | None = None       # photo folder of the images / room recipes
+    occluders: tuple[int, int] = (0, 2)  # random primitives per frame
+    elevation_deg: tuple[float, float] = (-10.0, 89.0)  # camera above the first object's xy plane
+    scatter_mm: float = 150.0            # the other objects' offsets from the first (z: 0.3 x this)
+    max_truncation: float = 0.1          # share of the first object's box that may leave the frame
+    render: RenderSettings = field(default_factory=lambda: RenderSettings(samples=8, coords=False))
+    cache_dir: str | None = None         # where renders are kept by their hash; None: OUT/scene_renders
+
+
+def scene_render_job(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfig,
+                     depth_mm: tuple[float, float], seed: int, out_dir: str | Path) -> JobSpec:
+    """The Blender job of ``cfg.frames`` scene frames of ``obj_ids`` (CAD colours) in ``dataset``'s camera."""
+    cam = dataset.camera
+    if cam is None or not cam.has_K:
+        raise DataError(f"{dataset.root / 'camera.json'}: scene renders need the dataset's full-image camera "
+                        f"(width, height, fx, fy, cx, cy)")
+    views = RandomViews(distance_mm=tuple(depth_mm), elevation_deg=tuple(cfg.elevation_deg), inplane_deg=(-45.0, 45.0),
+                        max_truncation=cfg.max_truncation, objects_per_frame=cfg.objects_per_frame,
+                        scatter_mm=cfg.scatter_mm)
+    return JobSpec(objects=[ObjectSpec(path=str(Path(dataset.model_path(o)).resolve()), obj_id=o, material=MaterialSpec(kind="mesh"))
+                            for o in obj_ids],
+                   out_dir=str(out_dir), num_frames=cfg.frames, seed=seed, split="train_pbr",
+                   pose=PoseSource(kind="random", random=views),
+                   camera=CameraSpec(cam_K=cam.K.reshape(-1).tolist(), width=cam.width, height=cam.height),
+                   crop=CropSpec(enabled=False),
+                   recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds, params={"occluders": list(cfg.occluders)}),
+                   render=cfg.render)
+
+
+def render_scenes(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfig, depth_mm: tuple[float, float],
+                  seed: int, out_dir: str | Path, threads: int | None = None, progress: bool = True) -> Path:
+    """Render (or reuse) the scene frames; returns the BOP dataset root holding them (split train_pbr)."""
+    from ..render.runner import run_job
+
+    root = Path(cfg.cache_dir) if cfg.cache_dir else Path(out_dir) / "scene_renders"
+    job = scene_render_job(dataset, obj_ids, cfg, depth_mm, seed, "")
+    d = root / f"scenes_{key_hash(config_key(job))}"
+    run_job(replace(job, out_dir=str(d)), workers=1, threads=threads, progress=progress)
+    return d
+
+
+__all__ = ["SceneRenderConfig", "scene_render_job", "render_scenes"]
