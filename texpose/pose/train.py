@@ -182,7 +182,9 @@ class PoseTrainer:
         timed = cfg.minutes is not None
         bar = tqdm(total=round(60 * cfg.minutes) if timed else cfg.iterations,
                    initial=round(self.elapsed) if timed else self.iteration, desc="train-pose",
-                   disable=not self.progress, unit="s" if timed else "it")
+                   disable=not self.progress, unit="s" if timed else "it",
+                   bar_format=("{l_bar}{bar}| {n:.0f}/{total_fmt} s [{elapsed}<{remaining}{postfix}]"
+                               if timed else None))
         last_ck = time.monotonic()
         win_t, win_n = time.monotonic(), 0
         while self.progress_fraction() < 1.0:
