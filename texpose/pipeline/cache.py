@@ -13,7 +13,6 @@ Every run's wall time goes into OUT/timings.json.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import shutil
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..data.io import read_json, write_json
-from ..runinfo import EXECUTION_ONLY, config_key, key_hash, to_jsonable  # noqa: F401 (the stages' keys)
+from ..runinfo import key_hash, to_jsonable
 
 log = logging.getLogger(__name__)
 

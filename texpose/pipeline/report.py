@@ -10,7 +10,7 @@ import numpy as np
 from ..data.io import write_image, write_json
 from ..data.results import read_results
 from .config import SelfSupConfig
-from .cache import config_key
+from ..runinfo import config_key
 from .stages import Done, Run
 
 METRICS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s")

@@ -17,8 +17,8 @@ import numpy as np
 from ..data.bop import BopDataset, GTPose, write_scene_gt
 from ..data.io import DataError, read_mask, write_image
 from ..data.results import PoseEstimate, read_results, write_results
-from ..runinfo import to_jsonable, write_run_info
-from .cache import StageRunner, config_key, file_hash, key_hash
+from ..runinfo import config_key, key_hash, to_jsonable, write_run_info
+from .cache import StageRunner, file_hash
 from .config import SelfSupConfig
 
 log = logging.getLogger(__name__)

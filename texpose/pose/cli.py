@@ -7,7 +7,6 @@ from ..config import default_of
 from ..data.bop import BopDataset
 from ..data.io import DataError, parse_id_list
 from .config import BACKBONES, PRESETS, PoseTrainConfig, fine_tune_config, pose_recipe
-from .scenes import SceneRenderConfig
 
 
 def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
@@ -34,8 +33,8 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scene-frames", type=int, default=None,
                    help="Blender scene renders of all the objects together (full frames, mutual occlusion, HDRI "
                         "light; cached by their settings and reused by every run); default the preset's")
-    t.add_argument("--scene-recipe", default=default_of(SceneRenderConfig, "recipe"), help="scene recipe of those")
-    t.add_argument("--objects-per-frame", type=int, default=default_of(SceneRenderConfig, "objects_per_frame"))
+    t.add_argument("--scene-recipe", help="scene recipe of those (default the preset's)")
+    t.add_argument("--objects-per-frame", type=int, help="objects per scene frame (default the preset's)")
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders shared by runs "
                    "(default OUT/scene_renders)")
     t.add_argument("--depth-mm", default=",".join(f"{x:g}" for x in default_of(PoseTrainConfig, "depth_mm")),
@@ -125,9 +124,9 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
     n_synth = args.synth_crops if args.synth_crops is not None else (0 if args.train_dataset else cfg.num_synth)
     given = {k: v for k, v in (("batch_size", args.batch_size), ("iterations", args.iterations),
                                ("device", args.device), ("views", args.views)) if v is not None}
-    scenes = replace(cfg.scenes, recipe=args.scene_recipe, objects_per_frame=args.objects_per_frame,
-                     cache_dir=args.scene_cache, backgrounds=args.backgrounds,
-                     **({"frames": args.scene_frames} if args.scene_frames is not None else {}))
+    scenes = replace(cfg.scenes, cache_dir=args.scene_cache, backgrounds=args.backgrounds,
+                     **{k: v for k, v in (("frames", args.scene_frames), ("recipe", args.scene_recipe),
+                                          ("objects_per_frame", args.objects_per_frame)) if v is not None})
     return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(cfg.augment, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,

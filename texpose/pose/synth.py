@@ -176,7 +176,7 @@ def _bank(recs: list[dict], obj_index: np.ndarray) -> CropBank:
 
 
 # ---------------------------------------------------------------- many objects, many processes
-_WORK: dict = {}  # per worker process: the meshes and settings of synth_bank, its casters (built lazily)
+_WORK: dict = {}  # per worker process: the meshes and settings of synth_bank, its (caster, NOCS box) per mesh
 
 
 def _init_worker(meshes, syms, input_size, cfg, seed):
@@ -189,10 +189,10 @@ def _crop_job(item: tuple[int, int]) -> dict:
     i, k = item
     w = _WORK
     if i not in w["casters"]:
-        w["casters"][i] = MeshRaycaster(w["meshes"][i])
-    mesh = w["meshes"][i]
-    return _one_crop(w["casters"][i], NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max), w["size"],
-                     np.random.default_rng([w["seed"], i, k]), w["cfg"], w["syms"][i])
+        mesh = w["meshes"][i]
+        w["casters"][i] = (MeshRaycaster(mesh), NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max))
+    caster, box = w["casters"][i]
+    return _one_crop(caster, box, w["size"], np.random.default_rng([w["seed"], i, k]), w["cfg"], w["syms"][i])
 
 
 def synth_bank(meshes: list[Mesh], syms: list[np.ndarray | None], n: int, input_size: int, seed: int,
