@@ -147,6 +147,8 @@ def main(argv=None) -> int:
     ap.add_argument("--device", help="cpu or cuda (default: the preset's)")
     ap.add_argument("--threads", type=int, default=None, help="default: all cores")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-dataset", help="a BOP dataset with GT whose train_pbr crops are added (e.g. the scene "
+                    "renders of benchmarks/detector.py in OUT/scene_cache/scenes_HASH)")
     ap.add_argument("--dataset", default=str(LMO))
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_pose_dataset"))
     ap.add_argument("--label", help="run folder name (default: from the settings)")
@@ -172,7 +174,7 @@ def main(argv=None) -> int:
         gc = replace(cfg, obj_ids=group, model=replace(cfg.model, num_objects=len(group)),
                      iterations=cfg.iterations // len(groups))
         t0 = time.perf_counter()
-        ck = train_pose(gc, ds.root, run, resume=True, progress=True)
+        ck = train_pose(gc, ds.root, run, args.train_dataset, resume=True, progress=True)
         wall = time.perf_counter() - t0
         t1 = time.perf_counter()
         res = predict_dataset(ck, ds, [2], run / "pred", obj_ids=group, device=gc.device, mode="auto", progress=True)

@@ -182,3 +182,27 @@ def test_freeze_batchnorm_keeps_running_statistics():
     before = net.encoder.stem[1].running_mean.clone()
     net(torch.rand(4, 3, 32, 32) * 5)
     assert torch.equal(before, net.encoder.stem[1].running_mean)
+
+
+def test_distractors_are_pasted_behind_the_target_only():
+    from texpose.pose.augment import paste_distractors
+
+    g = torch.Generator().manual_seed(0)
+    n, s = 6, 32
+    img = torch.rand(n, 3, s, s, generator=g)
+    fg = torch.zeros(n, s, s, dtype=torch.bool)
+    fg[:, 10:22, 10:22] = True
+    use = torch.tensor([True] * 5 + [False])
+    out = paste_distractors(img, fg, use, (0.8, 0.9), torch.Generator().manual_seed(3))
+    m = fg.unsqueeze(1).expand_as(img)
+    assert torch.equal(out[m], img[m])            # the target (its labels) untouched
+    assert torch.equal(out[5], img[5])            # a sample not drawn is unchanged
+    changed = (out[:5] - img[:5]).abs().sum(1) > 1e-6
+    assert changed.float().mean() > 0.02          # some background now shows another object
+    again = paste_distractors(img, fg, use, (0.8, 0.9), torch.Generator().manual_seed(3))
+    assert torch.equal(out, again)
+    # through the Augmenter: off by default, on with p_distractor
+    cfg = AugmentConfig(brightness=0, contrast=0, saturation=0, hue=0, p_blur=0, noise_std=0)
+    a = Augmenter(cfg)(img, fg, torch.Generator().manual_seed(1))
+    b = Augmenter(AugmentConfig(**{**cfg.__dict__, "p_distractor": 1.0}))(img, fg, torch.Generator().manual_seed(1))
+    assert torch.equal(a[m], b[m]) and not torch.equal(a, b)

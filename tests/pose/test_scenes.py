@@ -10,7 +10,7 @@ from texpose.data.bop import BopDataset
 from texpose.pose.scenes import SceneRenderConfig, render_scenes, scene_render_job
 from texpose.render.spec import RenderSettings
 
-TINY = SceneRenderConfig(frames=2, objects_per_frame=3, recipe="plain", occluders=(0, 0),
+TINY = SceneRenderConfig(frames=2, objects_per_frame=3, objects=[5, 9], recipe="plain", occluders=(0, 0),
                          render=RenderSettings(samples=2, coords=False))
 
 
@@ -20,6 +20,17 @@ def test_scene_job_places_the_objects_in_the_dataset_camera(lmo_root, tmp_path):
     assert [o.obj_id for o in job.objects] == [5, 9] and not job.crop.enabled
     assert (job.camera.width, job.camera.height) == (640, 480) and job.pose.random.objects_per_frame == 3
     assert job.pose.random.distance_mm == (550.0, 1250.0) and job.num_frames == 2 and job.seed == 3
+
+
+def test_scene_renders_show_every_model_of_the_dataset_by_default(lmo_root):
+    from texpose.data.io import DataError
+    from texpose.pose.scenes import scene_objects
+
+    ds = BopDataset(lmo_root)
+    assert scene_objects(ds, [9], SceneRenderConfig()) == [1, 5, 6, 8, 9, 10, 11, 12]
+    assert scene_objects(ds, [9], TINY) == [5, 9]
+    with pytest.raises(DataError, match=r"objects \[1\] are not among the scene renders' objects \[5, 9\]"):
+        scene_objects(ds, [1, 9], TINY)
 
 
 @pytest.mark.blender

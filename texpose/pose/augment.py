@@ -66,6 +66,30 @@ def _hue_rotate(x: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     return torch.einsum("bij,bjhw->bihw", M, x)
 
 
+def paste_distractors(x: torch.Tensor, fg: torch.Tensor, use: torch.Tensor, scale: tuple[float, float],
+                      gen: torch.Generator) -> torch.Tensor:
+    """Composite another sample's object (batch rolled by a random shift), scaled and moved off the crop's
+    centre, *behind* the target: x (B, 3, S, S), fg (B, S, S) bool, use (B,) bool -> (B, 3, S, S).
+
+    Behind only, so the target's mask and coordinate labels stay exact."""
+    B = x.shape[0]
+    if B < 2 or not bool(use.any()):
+        return x
+    src = torch.roll(torch.arange(B), int(torch.randint(1, B, (1,), generator=gen)))
+    s = _rand(B, *scale, gen)
+    ang = _rand(B, 0, 2 * math.pi, gen)
+    r = _rand(B, 0.5, 1.0, gen)  # sprite centre 25-50 % of the crop width from its centre
+    cx, cy = r * torch.cos(ang), r * torch.sin(ang)
+    theta = torch.zeros(B, 2, 3)
+    theta[:, 0, 0] = theta[:, 1, 1] = 1 / s
+    theta[:, 0, 2], theta[:, 1, 2] = -cx / s, -cy / s
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    sprite = torch.cat([x[src], fg[src].unsqueeze(1).to(x.dtype)], 1)
+    warped = F.grid_sample(sprite, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    alpha = warped[:, 3:] * (1 - fg.unsqueeze(1).to(x.dtype)) * use.view(B, 1, 1, 1).to(x.dtype)
+    return x * (1 - alpha) + warped[:, :3] * alpha
+
+
 class Augmenter:
     """Built from an AugmentConfig; call on (B, 3, S, S) float images in [0, 1]."""
 
@@ -102,6 +126,9 @@ class Augmenter:
             use = (torch.rand(B, generator=gen) < cfg.p_background).view(B, 1, 1, 1)
             keep = fg.unsqueeze(1).to(x.dtype)
             x = torch.where(use, keep * x + (1 - keep) * bg, x)
+            if cfg.p_distractor > 0:
+                x = paste_distractors(x, fg, torch.rand(B, generator=gen) < cfg.p_distractor,
+                                      cfg.distractor_scale, gen)
         # colour jitter (order fixed; magnitudes per sample)
         x = x * _rand(B, 1 - cfg.brightness, 1 + cfg.brightness, gen).view(B, 1, 1, 1)
         m = _gray(x).mean((2, 3), keepdim=True)

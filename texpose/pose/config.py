@@ -57,6 +57,9 @@ class AugmentConfig:
     p_blur: float = 0.3
     blur_sigma: tuple[float, float] = (0.3, 1.2)
     noise_std: float = 0.03           # max std of additive Gaussian noise, image in [0, 1]
+    p_distractor: float = 0.0         # paste another crop's object behind the target (where fg is known):
+                                      # teaches the masks that not every object-like blob is the target
+    distractor_scale: tuple[float, float] = (0.5, 0.9)
     enabled: bool = True
 
 

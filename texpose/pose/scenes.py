@@ -28,7 +28,9 @@ class SceneRenderConfig:
     """Scene renders mixed into training (``frames`` 0: none)."""
 
     frames: int = 0                      # full frames; each gives ``objects_per_frame`` instances
-    objects_per_frame: int = 4           # the dataset's objects drawn with replacement
+    objects_per_frame: int = 6           # drawn with replacement from ``objects``
+    objects: list[int] | None = None     # the models shown; None: every model of the dataset, so that one
+                                         # render set serves every object's training (the others are distractors)
     recipe: str = "hdri"                 # hdri | room | images | plain (blender_scenes/)
     backgrounds: str | None = None       # photo folder of the images / room recipes
     occluders: tuple[int, int] = (0, 2)  # random primitives per frame
@@ -59,16 +61,26 @@ def scene_render_job(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderCo
                    render=cfg.render)
 
 
+def scene_objects(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfig) -> list[int]:
+    """The models of the scene renders: ``cfg.objects`` or all of the dataset's; they must show ``obj_ids``."""
+    shown = list(cfg.objects or sorted(dataset.models_info) or obj_ids)
+    missing = sorted(set(obj_ids) - set(shown))
+    if missing:
+        raise DataError(f"objects {missing} are not among the scene renders' objects {shown}")
+    return shown
+
+
 def render_scenes(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfig, depth_mm: tuple[float, float],
                   seed: int, out_dir: str | Path, threads: int | None = None, progress: bool = True) -> Path:
-    """Render (or reuse) the scene frames; returns the BOP dataset root holding them (split train_pbr)."""
+    """Render (or reuse) scene frames showing ``obj_ids`` (:func:`scene_objects`); returns the BOP dataset
+    root holding them (split train_pbr)."""
     from ..render.runner import run_job
 
     root = Path(cfg.cache_dir) if cfg.cache_dir else Path(out_dir) / "scene_renders"
-    job = scene_render_job(dataset, obj_ids, cfg, depth_mm, seed, "")
+    job = scene_render_job(dataset, scene_objects(dataset, obj_ids, cfg), cfg, depth_mm, seed, "")
     d = root / f"scenes_{key_hash(config_key(job))}"
     run_job(replace(job, out_dir=str(d)), workers=1, threads=threads, progress=progress)
     return d
 
 
-__all__ = ["SceneRenderConfig", "scene_render_job", "render_scenes"]
+__all__ = ["SceneRenderConfig", "scene_render_job", "scene_objects", "render_scenes"]
