@@ -102,6 +102,25 @@ def train_stats(out: Path) -> dict:
     return stats
 
 
+def shared_detector(args, ds, obj_ids: list[int], overrides: dict, root: Path) -> str:
+    """--detector, or one detector of all the objects (the loop's detect.* settings and overrides),
+    trained once in ROOT/detector and given to every run."""
+    if args.detector:
+        return str(Path(args.detector).resolve())
+    from dataclasses import replace
+
+    from texpose.config import from_dict, merge
+    from texpose.pose.detector.config import DetectorTrainConfig
+    from texpose.pose.detector.run import train_detector
+    from texpose.runinfo import to_jsonable
+
+    base = to_jsonable(DetectorTrainConfig())
+    cfg = from_dict(DetectorTrainConfig, merge(base, overrides.get("detect", {})), where="--set detect")
+    cfg = replace(cfg, obj_ids=obj_ids, seed=args.seed, threads=args.threads,
+                  model=replace(cfg.model, num_classes=len(obj_ids)))
+    return str(train_detector(cfg, ds.root, root / "detector"))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--obj-ids", default="1,5,9,12")
@@ -118,6 +137,11 @@ def main(argv=None) -> int:
     ap.add_argument("--shared-model", action="store_true",
                     help="one pretrained model of all --obj-ids (config pose_objects), trained by the first "
                          "object's loop in OUT/PRESET/models (models_dir) and reused by the others")
+    ap.add_argument("--boxes", choices=["gt-jitter", "detector"], default="gt-jitter",
+                    help="boxes of the real images: the jittered GT boxes of the tables so far (a benchmark-only "
+                         "label, the default here), or a detector trained on renders (the loop's default): one "
+                         "detector of all --obj-ids in OUT/PRESET/detector unless --detector")
+    ap.add_argument("--detector", help="a train-detector checkpoint (with --boxes detector)")
     ap.add_argument("--dataset", default=str(LMO))
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_selfsup"))
     args = ap.parse_args(argv)
@@ -141,7 +165,8 @@ def main(argv=None) -> int:
                                                     "seed": args.seed, "max_images": args.max_images,
                                                     "dataset": args.dataset, "overrides": overrides,
                                                     "pose_model": args.pose_model,
-                                                    "shared_model": args.shared_model})
+                                                    "shared_model": args.shared_model, "boxes": args.boxes})
+    detector = shared_detector(args, ds, obj_ids, overrides, root) if args.boxes == "detector" else None
     for oid in obj_ids:
         train, test = split_images(ds, 2, oid, max_images=args.max_images)
         rec = summary["objects"].get(oid, {"methods": {}, "timings": {}})
@@ -151,7 +176,7 @@ def main(argv=None) -> int:
             out = root / f"obj_{oid:06d}" / m
             d = merge({"dataset": args.dataset, "scene_id": 2, "obj_ids": [oid], "train_images": train,
                        "test_images": test, "out": str(out), "scheme": m, "threads": args.threads,
-                       "seed": args.seed}, overrides)
+                       "seed": args.seed, "predict": {"boxes": args.boxes}, "detector": detector}, overrides)
             if args.shared_model and not args.pose_model:
                 d.update(pose_objects=obj_ids, models_dir=str(root / "models"))
             if m != "texpose" or args.pose_model:

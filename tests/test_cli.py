@@ -86,8 +86,8 @@ def test_every_subcommand_has_help(capsys):
     ap = build_parser()
     sub = next(a for a in ap._actions if a.dest == "command")
     names = list(sub.choices)
-    assert names == ["gt-masks", "render", "learn-texture", "train-pose", "predict", "selfsup", "run", "bake",
-                     "eval", "overlay"]
+    assert names == ["gt-masks", "render", "learn-texture", "train-detector", "detect", "train-pose", "predict",
+                     "selfsup", "run", "bake", "eval", "eval-detections", "overlay"]
     for name in names:
         with pytest.raises(SystemExit) as e:
             ap.parse_args([name, "--help"])

@@ -22,7 +22,8 @@ TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_siz
         "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
         "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
         "finetune": {"minutes": None, "iterations": 40}, "report": {"overlay_frames": 2},
-        "pseudo": {"max_evals": 40}, "threads": 1, "progress": False, "eval": {"calibration_min_images": 2}}
+        "pseudo": {"max_evals": 40}, "threads": 1, "progress": False, "eval": {"calibration_min_images": 2},
+        "predict": {"boxes": "gt-jitter"}}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
 
 
@@ -86,8 +87,11 @@ def test_cli_set_takes_dotted_keys_and_rejects_bad_ones(tmp_path, capsys):
     base = ["selfsup", "--dataset", str(LMO), "--scene-id", "2", "--obj-ids", "9", "--train-images", "3",
             "--test-images", "8", "--out", str(tmp_path / "o"), "--quiet"]
     for sets, msg in ((["render.samplez=3"], "unknown key(s) render.samplez; valid keys of render: ["),
-                      (["pose.samples=3"], "pose.samples (samples is a key of pose.scenes.render, render: "
+                      (["pose.samples=3"], "pose.samples (samples is a key of detect.scenes.render, "
+                                          "pose.scenes.render, render: detect.scenes.render.samples, "
                                           "pose.scenes.render.samples, render.samples)"),
+                      (["predict.boxes=gt-jitter"], "use the dedicated flags"),
+
                       (["render.samples=many"], "render.samples: expected an integer (got 'many')"),
                       (["pose.seed=3"], "pose.seed: set by the run's top-level seed"),
                       (["render_samples=3"], "render_samples is now render.samples"),
@@ -153,6 +157,20 @@ def test_cli_run_bad_config_is_a_clear_error(tmp_path, capsys):
     assert main(["run", str(p)]) == 1
     err = capsys.readouterr().err
     assert "texpose run: error:" in err and str(p) in err and "texture_iterz" in err
+
+
+def test_boxes_default_to_the_detector_and_gt_boxes_are_named(tmp_path):
+    from texpose.config import ConfigError
+
+    cfg = config_from_dict(_base(tmp_path)).resolved()
+    assert cfg.predict.boxes == "detector" and cfg.detector is None
+    assert cfg.detect.obj_ids == [9] and cfg.detect.model.num_classes == 1 and cfg.detect.seed == cfg.seed
+    cfg = config_from_dict(_base(tmp_path, pose_objects=[1, 9])).resolved()
+    assert cfg.detect.obj_ids == [1, 9] and cfg.detect.model.num_classes == 2
+    with pytest.raises(ConfigError, match="predict.boxes: 'gt' not in detector, gt-jitter"):
+        config_from_dict(_base(tmp_path, predict={"boxes": "gt"}))
+    with pytest.raises(ConfigError, match="detect.seed: set by the run's top-level seed"):
+        config_from_dict(_base(tmp_path, detect={"seed": 3}))
 
 
 def test_cli_rejects_images_not_in_the_scene(tmp_path, capsys):
@@ -466,3 +484,45 @@ def test_pose_modes_benchmark_repredicts_the_runs_own_results(texpose_run, tmp_p
     assert "| mean of 1 | | (a) |" in o and "| ratio to hybrid | | (b) |" in o
     with pytest.raises(SystemExit, match="no checkpoint"):
         pm.checkpoints(tmp_path, {"loops": 1})
+
+
+TINY_DETECT = {"scenes": {"frames": 2, "objects_per_frame": 3, "recipe": "plain", "occluders": [0, 0],
+                          "render": {"samples": 2}},
+               "iterations": 3, "batch_size": 2, "model": {"input_width": 160, "input_height": 128}}
+
+
+@pytest.mark.blender
+def test_stage_0_trains_a_shared_detector_and_every_later_stage_crops_its_boxes(tmp_path, monkeypatch):
+    from texpose.pipeline import stages as S
+    from texpose.pipeline.loop import open_run
+
+    def cfg(out):
+        return config_from_dict(_base(tmp_path, out=str(tmp_path / out), threads=1, progress=False,
+                                      models_dir=str(tmp_path / "models"), detect=TINY_DETECT,
+                                      predict={"detect": {"min_score": 0.0}}))
+    run = open_run(cfg("a"))
+    det = S.detector(run)
+    bx = S.boxes(run, det)
+    recs = json.loads(Path(bx.result["detections"]).read_text())
+    # min_score 0: the best peak of each image, one box of the run's object per image (top_k 1)
+    assert sorted(r["image_id"] for r in recs) == sorted(TRAIN + TEST)
+    assert all(r["scene_id"] == 2 and r["category_id"] == 9 and len(r["bbox"]) == 4 and r["time"] > 0 for r in recs)
+    assert bx.result["source"].startswith("detector ")
+    # the detector was trained on renders in models_dir (no real image), where a second run finds it
+    assert Path(det.result["checkpoint"]).parent.parent == tmp_path / "models"
+    run2 = open_run(cfg("b"))
+    assert S.detector(run2).result == det.result and run2.models.ran == []
+    # the labels and the evaluation predict in these boxes, not the GT's
+    seen = {}
+
+    def fake_predict(checkpoint, ds, scenes, out, split, dets, ims, *a, **k):
+        seen["dets"], seen["ims"] = dets, ims
+        return Path(out) / "results.csv"
+
+    monkeypatch.setattr("texpose.pose.predict.predict_dataset", fake_predict)
+    S.predict(run.cfg, run.ds, "ck.pt", TEST, bx.result, tmp_path / "p")
+    assert seen["ims"] == TEST and len(seen["dets"]) == len(recs) and seen["dets"][0].bbox == recs[0]["bbox"]
+    gt = S.boxes(open_run(config_from_dict(_base(tmp_path, out=str(tmp_path / "c"), predict={"boxes": "gt-jitter"}))),
+                 None)
+    S.predict(run.cfg, run.ds, "ck.pt", TEST, gt.result, tmp_path / "q")
+    assert seen["dets"] is None and "benchmark only" in gt.result["source"]

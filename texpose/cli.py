@@ -9,11 +9,12 @@ from .data.cli import add_gt_masks_parser
 from .eval.cli import add_eval_parser
 from .pipeline.cli import add_pipeline_parsers
 from .pose.cli import add_pose_parsers
+from .pose.detector.cli import add_detector_parsers
 from .render.cli import add_render_parser
 from .texture.cli import add_learn_texture_parser
 
 # in the order of the pipeline; each adds its subcommands (explicit imports: a missing module fails loudly)
-PARSERS = (add_gt_masks_parser, add_render_parser, add_learn_texture_parser, add_pose_parsers,
+PARSERS = (add_gt_masks_parser, add_render_parser, add_learn_texture_parser, add_detector_parsers, add_pose_parsers,
            add_pipeline_parsers, add_eval_parser)
 
 

@@ -25,6 +25,22 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--curves", help="write a PNG of the ADD(-S) recall curves here")
     p.set_defaults(func=run_eval)
 
+    e = sub.add_parser("eval-detections", help="AP, AP50 and recall@0.5 of 2D detections (COCO / BOP style)",
+                       description="Score a detections JSON (BOP/COCO results: scene_id, image_id, category_id, "
+                                   "bbox [x, y, w, h], score) against the amodal GT boxes: AP over IoU 0.5:0.95, "
+                                   "AP50, AP75 and recall at IoU 0.5 per object, on the BOP'19 targets when the "
+                                   "dataset has test_targets_bop19.json; instances with visib_fract < 0.1 ignored.")
+    e.add_argument("--dataset", required=True)
+    e.add_argument("--detections", required=True, help="detections JSON (e.g. of texpose detect)")
+    e.add_argument("--split", default="test")
+    e.add_argument("--scene-id", type=int, action="append", help="scene id (repeatable); default: those detected")
+    e.add_argument("--images", help="image ids ('3,8,17' or a file); default: every target image (an image "
+                                    "without a detection of its object counts as missed)")
+    e.add_argument("--obj-ids", help="objects; default: all with GT in the evaluated images")
+    e.add_argument("--min-visib", type=float, default=0.1, help="GT instances less visible are ignored")
+    e.add_argument("--out", help="write metrics JSON here")
+    e.set_defaults(func=run_eval_detections)
+
     o = sub.add_parser("overlay", help="PNG overlays of estimated (red) and GT (green) model outlines")
     o.add_argument("--dataset", required=True)
     o.add_argument("--results", required=True, help="BOP results CSV")
@@ -36,6 +52,22 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--out", required=True, help="output folder (one PNG per image plus overlay_grid.png)")
     o.add_argument("--no-gt", action="store_true", help="draw only the estimates")
     o.set_defaults(func=run_overlay)
+
+
+def run_eval_detections(args) -> int:
+    from ..data.detections import read_detections
+    from ..runinfo import versions
+    from .detections import detection_table, evaluate_detections
+
+    ds = BopDataset(args.dataset)
+    ev = evaluate_detections(read_detections(args.detections), ds, args.split, args.scene_id,
+                             parse_id_list(args.obj_ids), args.min_visib, parse_id_list(args.images))
+    print(detection_table(ev))
+    if args.out:
+        write_json(args.out, {**ev, "detections": str(args.detections), "dataset": str(args.dataset),
+                              "versions": versions()})
+        print(f"wrote {args.out}")
+    return 0
 
 
 def run_eval(args) -> int:

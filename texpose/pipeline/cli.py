@@ -6,9 +6,9 @@ import argparse
 import logging
 from dataclasses import replace
 
-from ..config import ConfigError, default_of, parse_overrides
+from ..config import ConfigError, default_of, merge, parse_overrides
 from ..data.io import parse_id_list
-from .config import SCHEMES
+from .config import BOXES, SCHEMES, PredictConfig
 
 SET_HELP = ("a config key, dotted for a stage's (e.g. --set render.samples=64 --set pose.minutes=30; values are "
             "JSON); repeatable. The keys: texpose/pipeline/config.py")
@@ -36,6 +36,12 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
                    "restrict it to --obj-ids, so runs of the others can reuse it (with --models-dir)")
     s.add_argument("--models-dir", help="keep the pretraining (CAD renders + model) here, by its settings, shared "
                    "by every run that pretrains alike (default: in OUT)")
+    s.add_argument("--boxes", choices=BOXES, default=default_of(PredictConfig, "boxes"),
+                   help="boxes of the real images: detector (default: trained on scene renders of the CAD models, "
+                        "or --detector) or gt-jitter (ground-truth boxes with a fixed jitter: a benchmark option, "
+                        "named in the outputs)")
+    s.add_argument("--detector", metavar="CKPT", help="a train-detector checkpoint of these objects (default: train "
+                   "one, kept in --models-dir when given)")
     s.add_argument("--loops", type=int, default=1, help="repeats of stages 2-5 from the last fine-tuned model")
     s.add_argument("--scheme", choices=SCHEMES, default="texpose",
                    help="texpose (default); pseudo: pseudo-pose self-training baseline (render-and-compare "
@@ -60,7 +66,7 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
 
 def _report(summary: dict) -> None:
     m = summary["metrics"]
-    print(f"scheme {m['scheme']}, loops {m['loops']}: stages run {summary['ran'] or 'none'}; "
+    print(f"scheme {m['scheme']}, loops {m['loops']}, boxes: {m.get('boxes')}: stages run {summary['ran'] or 'none'}; "
           f"skipped (current) {summary['skipped'] or 'none'}")
     print("synthetic-only:\n" + (summary.get("table_syn") or ""))
     print("self-supervised:\n" + (summary.get("table_selfsup") or ""))
@@ -76,13 +82,16 @@ def run_selfsup_cli(args) -> int:
     d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split, "obj_ids": args.obj_ids,
          "train_images": args.train_images, "test_images": args.test_images, "out": args.out,
          "pose_model": args.pose_model, "pose_objects": args.pose_objects, "models_dir": args.models_dir,
+         "detector": args.detector, "predict": {"boxes": args.boxes},
          "loops": args.loops, "scheme": args.scheme, "device": args.device,
          "threads": args.threads, "seed": args.seed, "progress": not args.quiet}
     extra = parse_overrides(args.set)
-    clash = sorted(set(extra) & set(d))
+    clash = sorted(k for k in set(extra) & set(d) if not (isinstance(d[k], dict) and isinstance(extra[k], dict)))
+    if isinstance(extra.get("predict"), dict):
+        clash += [f"predict.{k}" for k in sorted(set(extra["predict"]) & set(d["predict"]))]
     if clash:
         raise ConfigError(f"--set {clash}: use the dedicated flags for these")
-    _report(run_selfsup(config_from_dict({**d, **extra}, where="texpose selfsup")))
+    _report(run_selfsup(config_from_dict(merge(d, extra), where="texpose selfsup")))
     return 0
 
 

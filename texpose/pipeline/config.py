@@ -55,11 +55,13 @@ from pathlib import Path
 from ..bake.bake import BakeConfig
 from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
 from ..pose.config import PoseTrainConfig, pose_recipe
+from ..pose.detector.config import DetectConfig, DetectorTrainConfig
 from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .refine import RefineConfig
 
 SCHEMES = ("texpose", "pseudo", "gt")
+BOXES = ("detector", "gt-jitter")
 POSE_MODES = ("pnp", "head", "hybrid")
 
 
@@ -68,7 +70,10 @@ class PredictConfig:
     """(2, 6) How the estimator is applied to the real images (labels, calibration, evaluation)."""
 
     pose_mode: str = "hybrid"   # pnp | head | hybrid (head and hybrid need pose.model.patch_pnp)
+    boxes: str = "detector"     # detector: a 2D detector trained on renders (detector, or stage (0));
+                                # gt-jitter: GT amodal boxes with a fixed jitter (benchmark only: a label)
     box_seed: int = 0           # seed of the jittered GT boxes (the same boxes for every method)
+    detect: DetectConfig = field(default_factory=DetectConfig)  # peaks, NMS, top-k of the detector
 
 
 def _loop_crops() -> CropSpec:
@@ -154,11 +159,14 @@ class SelfSupConfig:
                                          # so runs of other objects reuse it); None: obj_ids
     models_dir: str | None = None        # keep the pretraining (CAD renders + model) here, by its key, shared
                                          # by every run that pretrains the same way; None: in OUT
+    detector: str | None = None          # a train-detector checkpoint of (at least) obj_ids; None: stage (0)
+                                         # trains one on scene renders (detect.*), shared through models_dir
     device: str = "cpu"                  # torch device of every stage (Blender's: render.device)
     threads: int = 1                     # torch / OpenCV / Blender threads
     seed: int = 0
     progress: bool = True
     # the stages
+    detect: DetectorTrainConfig = field(default_factory=DetectorTrainConfig)  # (0) the detector
     pose: PoseTrainConfig = field(default_factory=_loop_pose)            # (1) pretraining
     predict: PredictConfig = field(default_factory=PredictConfig)        # (2) labels, (6) evaluation
     pseudo: RefineConfig = field(default_factory=RefineConfig)           # (2') scheme pseudo
@@ -176,6 +184,8 @@ class SelfSupConfig:
         pre = list(c.pose_objects or c.obj_ids)
         c.pose = replace(c.pose, obj_ids=pre, device=c.device, seed=c.seed, threads=c.threads,
                          model=replace(c.pose.model, num_objects=len(pre)))
+        c.detect = replace(c.detect, obj_ids=pre, device=c.device, seed=c.seed, threads=c.threads,
+                           model=replace(c.detect.model, num_classes=len(pre)))
         c.texture = c.texture.with_run(c.device, c.seed, c.progress)
         c.bake = replace(c.bake, progress=c.progress)
         c.render = replace(c.render, threads=c.threads or 0)
@@ -219,6 +229,8 @@ def _errors(c: SelfSupConfig) -> list[str]:
         errs.append(f"loops: must be >= 1, got {c.loops}")
     if c.threads is not None and c.threads < 1:
         errs.append(f"threads: must be >= 1, got {c.threads}")
+    if c.predict.boxes not in BOXES:
+        errs.append(f"predict.boxes: {c.predict.boxes!r} not in {', '.join(BOXES)}")
     if c.predict.pose_mode not in POSE_MODES:
         errs.append(f"predict.pose_mode: {c.predict.pose_mode!r} not in {', '.join(POSE_MODES)}")
     if c.predict.pose_mode != "pnp" and not c.pose.model.patch_pnp and c.pose_model is None:
@@ -260,6 +272,9 @@ RUN_OWNED = {
     "pose.model.num_objects": "one head per object of pose_objects (or obj_ids)",
     "pose.fine_tune": "fine-tuning is stage (5): finetune.*",
     "pose.init_checkpoint": "the pretrained model is pose_model (or stage (1)'s)",
+    **{f"detect.{k}": f"set by the run's top-level {k}" for k in ("device", "seed", "threads")},
+    "detect.obj_ids": "set by the run's top-level pose_objects (or obj_ids)",
+    "detect.model.num_classes": "one heat map per object of pose_objects (or obj_ids)",
     **{f"texture.{s}.{k}": f"set by the run's top-level {k}" for s in ("pretrain", "train")
        for k in ("device", "seed", "progress")},
     "bake.progress": "set by the run's top-level progress",
@@ -268,7 +283,8 @@ RUN_OWNED = {
     "render.crop.target": "the loop renders one object",
 }
 #: keys that hold paths (relative to a config file's folder)
-PATH_KEYS = ("dataset", "out", "pose_model", "models_dir", "render.backgrounds", "pose.augment.background_dir",
+PATH_KEYS = ("dataset", "out", "pose_model", "models_dir", "detector", "detect.scenes.cache_dir",
+             "detect.scenes.backgrounds", "render.backgrounds", "pose.augment.background_dir",
              "pose.scenes.cache_dir", "pose.scenes.backgrounds",
              "texture.train.vgg19_weights")
 #: keys of the flat config of earlier versions, and where they live now

@@ -1,12 +1,16 @@
 """The TexPose self-supervision loop (paper sections 3.2 and 4): the list of its stages.
 
 OUT/
+  detector/                  (0) the 2D detector trained on Blender scene renders of the dataset's CAD models
+                                 (none given with ``detector``; with models_dir: detector-HASH/ there)
+  detections/                (0) its boxes on the train and test images (detections.json, BOP format); with
+                                 predict.boxes gt-jitter: none (GT boxes with a fixed jitter, benchmark only)
   cad_render/obj_KKKKKK/     (1) Blender views of the CAD model with its own colours (random views, exact labels)
   pretrain/                  (1) f_theta on them + ray-cast crops of the CAD models (or the given checkpoint);
                                  a model of more objects (pose_objects, or a given one) restricted to the run's
   pose_model/                (1) that model of pose_objects, when it is one (with models_dir: cad_render-HASH/
                                  and pose_model-HASH/ in models_dir, shared by runs that pretrain alike)
-  loopK/labels/              (2) predicted poses + visible masks on the train images (jittered GT boxes);
+  loopK/labels/              (2) predicted poses + visible masks on the train images (in the boxes of (0));
                                  scheme 'gt': the GT poses + z-buffered GT masks (upper bound, the ONLY
                                  place ground truth feeds training)
   loopK/pseudo/              (pseudo) render-and-compare refined poses (silhouette IoU vs predicted mask)
@@ -64,11 +68,12 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
     """Run (or resume) the loop; returns a summary with the metrics and which stages ran."""
     run = open_run(cfg)
     cfg = run.cfg
+    bx = S.boxes(run, S.detector(run))                                # (0)
     cad = S.cad_renders(run)                                          # (1)
     pre = S.pretrain(run, cad)
     model, loops, models = pre, [], []
     for L in range(1, cfg.loops + 1):
-        lab = S.labels(run, L, model)                                 # (2)
+        lab = S.labels(run, L, model, bx)                               # (2)
         rec = {"loop": L, "labels": lab.result["source"],
                "n_labels": {k: v["n"] for k, v in lab.result["per_object"].items()}}
         if cfg.scheme == "pseudo":
@@ -84,11 +89,11 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
             model = S.finetune_on_renders(run, L, model, pre, renders, cad)   # (5)
         loops.append(rec)
         models.append(model)
-    ev0, ev1 = S.evaluation(run, "syn", pre), S.evaluation(run, "selfsup", model)     # (6)
+    ev0, ev1 = S.evaluation(run, "syn", pre, bx), S.evaluation(run, "selfsup", model, bx)     # (6)
     # does another loop help? each earlier loop's model on the same test images
-    loop_evs = [S.evaluation(run, f"loop{L}", m) for L, m in enumerate(models[:-1], 1)] + [ev1] \
+    loop_evs = [S.evaluation(run, f"loop{L}", m, bx) for L, m in enumerate(models[:-1], 1)] + [ev1] \
         if cfg.loops > 1 else []
-    extra = {"loops_detail": loops, "checkpoints": {"syn": pre.result["checkpoint"],
+    extra = {"boxes": bx.result["source"], "loops_detail": loops, "checkpoints": {"syn": pre.result["checkpoint"],
                                                     "selfsup": model.result["checkpoint"]}}
     report(run, ev0, ev1, loop_evs, extra)
     out = Path(cfg.out)

@@ -81,6 +81,48 @@ class Run:
         return self.runner.stage_dir(name)
 
 
+# ---------------------------------------------------------------- (0) boxes
+def detector(run: Run) -> Done | None:
+    """(0) The 2D detector: the given checkpoint, or one trained on scene renders of the dataset's CAD
+    models (``detect.*``; no real image read, so keyed and shared like the pretraining); None with
+    ``predict.boxes`` gt-jitter."""
+    cfg = run.cfg
+    if cfg.predict.boxes != "detector":
+        return None
+    if cfg.detector:
+        path = str(Path(cfg.detector).resolve())
+        return Done({"checkpoint": path, "given": True}, key_hash({"detector": path, "sha": file_hash(path)}))
+    from ..pose.detector.run import train_detector
+
+    key = {**run.model_base, "detect": config_key(cfg.detect)}
+    return run.model_stage("detector", key, lambda d: {
+        "checkpoint": str(train_detector(cfg.detect, run.ds.root, d, progress=cfg.progress))})
+
+
+def boxes(run: Run, det: Done | None) -> Done:
+    """(0) The boxes that every later stage crops the real images with: the detector's on the train
+    and test images (OUT/detections/detections.json), or, with gt-jitter, none here (the GT boxes
+    with a fixed jitter are drawn where they are used; a benchmark-only label)."""
+    cfg = run.cfg
+    if det is None:
+        return Done({"source": "gt-jitter (ground-truth boxes, benchmark only)", "detections": None},
+                    key_hash({"boxes": "gt-jitter", "box_seed": cfg.predict.box_seed}))
+    key = {**run.base, "detector": det.hash, "detect": config_key(cfg.predict.detect),
+           "images": sorted(set(cfg.train_images) | set(cfg.test_images))}
+    return run.stage("detections", key, lambda d: detect_images(cfg, run.ds, det.result["checkpoint"], d))
+
+
+def detect_images(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+    from ..data.detections import write_detections
+    from ..pose.detector.infer import Detector, detect_dataset
+
+    ims = sorted(set(cfg.train_images) | set(cfg.test_images))
+    dets = detect_dataset(Detector(checkpoint, cfg.device, cfg.predict.detect), ds, [cfg.scene_id], cfg.split, ims,
+                          list(cfg.obj_ids), progress=cfg.progress)
+    path = write_detections(d / "detections.json", dets)
+    return {"source": f"detector {checkpoint}", "detections": str(path), "n": len(dets)}
+
+
 # ---------------------------------------------------------------- (1) pretraining
 def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
     """Blender views of the CAD model with its own colours for pretraining (the paper's synthetic
@@ -176,15 +218,16 @@ def restricted(checkpoint: str | Path, obj_ids: list[int], d: Path) -> dict:
 
 
 # ---------------------------------------------------------------- (2) labels of the train images
-def labels(run: Run, loop: int, model: Done) -> Done:
-    """(2) Poses and masks of the train images: predicted by the model (scheme 'gt': the GT)."""
+def labels(run: Run, loop: int, model: Done, bx: Done) -> Done:
+    """(2) Poses and masks of the train images: predicted by the model in the boxes ``bx`` (scheme 'gt':
+    the GT)."""
     cfg, name = run.cfg, f"loop{loop}/labels"
     if cfg.scheme == "gt":
         key = {**run.base, "scheme": "gt", "train_images": sorted(cfg.train_images)}
         return run.stage(name, key, lambda d: gt_labels(cfg, run.ds, d))
-    key = {**run.base, "model": model.hash, "predict": config_key(cfg.predict),
+    key = {**run.base, "model": model.hash, "predict": config_key(cfg.predict), "boxes": bx.hash,
            "train_images": sorted(cfg.train_images)}
-    return run.stage(name, key, lambda d: predicted_labels(cfg, run.ds, model.result["checkpoint"], d))
+    return run.stage(name, key, lambda d: predicted_labels(cfg, run.ds, model.result["checkpoint"], bx.result, d))
 
 
 def write_labels(d: Path, sid: int, per_obj: dict[int, list[tuple[int, np.ndarray, float, np.ndarray]]],
@@ -206,20 +249,22 @@ def write_labels(d: Path, sid: int, per_obj: dict[int, list[tuple[int, np.ndarra
     return {"source": source, "per_object": out}
 
 
-def predict(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, ims: list[int], out: Path) -> Path:
-    """The model's results CSV (and masks) on these images, from the jittered GT amodal boxes that
-    every method gets; nothing else of the labels is read."""
+def predict(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, ims: list[int], bx: dict, out: Path) -> Path:
+    """The model's results CSV (and masks) on these images in the boxes of stage (0) (the detector's,
+    or with gt-jitter the jittered GT amodal boxes; nothing else of the labels is read)."""
+    from ..data.detections import read_detections
     from ..pose.predict import predict_dataset
 
-    return predict_dataset(checkpoint, ds, [cfg.scene_id], out, cfg.split, None, list(ims), list(cfg.obj_ids),
+    dets = read_detections(bx["detections"]) if bx.get("detections") else None
+    return predict_dataset(checkpoint, ds, [cfg.scene_id], out, cfg.split, dets, list(ims), list(cfg.obj_ids),
                            cfg.predict.box_seed, cfg.device, cfg.predict.pose_mode, progress=cfg.progress)
 
 
-def predicted_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+def predicted_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, bx: dict, d: Path) -> dict:
     """The best-scoring prediction per train image and object, with its predicted visible mask."""
     from ..pose.predict import estimates_with_boxes
 
-    path = predict(cfg, ds, checkpoint, cfg.train_images, d / "pred")
+    path = predict(cfg, ds, checkpoint, cfg.train_images, bx, d / "pred")
     best: dict[tuple[int, int], tuple] = {}
     for e, _, mask_file in estimates_with_boxes(path, d / "pred" / f"{cfg.scene_id:06d}" / "mask_visib_index.json"):
         key = (e.im_id, e.obj_id)
@@ -423,18 +468,19 @@ def pseudo_dataset(cfg: SelfSupConfig, ds: BopDataset, pseudo: dict, root: Path)
 
 
 # ---------------------------------------------------------------- (6) evaluation
-def evaluation(run: Run, name: str, model: Done) -> Done:
-    """(6) The model's predictions on the test images, evaluated (and depth-calibrated)."""
+def evaluation(run: Run, name: str, model: Done, bx: Done) -> Done:
+    """(6) The model's predictions on the test images in the boxes ``bx``, evaluated (and depth-calibrated)."""
     from ..eval.evaluate import METRICS_VERSION
 
     cfg = run.cfg
     key = {**run.base, "model": model.hash, "test_images": sorted(cfg.test_images),
-           "predict": config_key(cfg.predict), "eval": config_key(cfg.eval), "metrics": METRICS_VERSION,
+           "predict": config_key(cfg.predict), "boxes": bx.hash, "eval": config_key(cfg.eval),
+           "metrics": METRICS_VERSION,
            "calibration_images": sorted(cfg.train_images) if cfg.eval.depth_calibration else None}
-    return run.stage(f"eval/{name}", key, lambda d: evaluate(cfg, run.ds, model.result["checkpoint"], d))
+    return run.stage(f"eval/{name}", key, lambda d: evaluate(cfg, run.ds, model.result["checkpoint"], bx.result, d))
 
 
-def evaluate(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> dict:
+def evaluate(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, bx: dict, d: Path) -> dict:
     """Predict on the test images and evaluate; with ``eval.depth_calibration`` also fit the model's
     depth factor on the (unlabelled) train images and evaluate the test estimates scaled by it."""
     from ..data.io import write_json
@@ -449,12 +495,12 @@ def evaluate(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) -> di
         curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
         return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
 
-    path = predict(cfg, ds, checkpoint, cfg.test_images, d / "pred")
+    path = predict(cfg, ds, checkpoint, cfg.test_images, bx, d / "pred")
     ests = read_results(path)
     res = scored(ests, path)
     write_json(d / "metrics.json", res["metrics"])
     if cfg.eval.depth_calibration:
-        tr = predict(cfg, ds, checkpoint, cfg.train_images, d / "calib_pred")  # no labels read: boxes and images
+        tr = predict(cfg, ds, checkpoint, cfg.train_images, bx, d / "calib_pred")  # no labels read: boxes and images
         pairs = [(e, box) for e, box, _ in
                  estimates_with_boxes(tr, d / "calib_pred" / f"{cfg.scene_id:06d}" / "mask_visib_index.json")]
         scene = ds.scene(cfg.scene_id, cfg.split)

@@ -71,7 +71,10 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--images", help="image ids '3,8,17' or a file; default: all with boxes")
     p.add_argument("--obj-ids", help="objects; default: all the model knows")
     p.add_argument("--detections", help="BOP/COCO-style detections JSON (list of {scene_id, image_id, "
-                   "category_id, bbox [x,y,w,h], score}); default: jittered GT boxes (benchmarking only)")
+                   "category_id, bbox [x,y,w,h], score}), e.g. of texpose detect")
+    p.add_argument("--detector", metavar="CKPT", help="train-detector checkpoint: detect the boxes first "
+                   "(written to OUT/detections.json). Without this or --detections: jittered ground-truth boxes, "
+                   "a benchmark-only default")
     p.add_argument("--box-seed", type=int, default=0, help="seed of the GT box jitter")
     p.add_argument("--pose", choices=["auto", "pnp", "head", "hybrid"], default="auto",
                    help="pose from RANSAC-PnP on the maps, the Patch-PnP head, or R from PnP + t from the head; "
@@ -134,13 +137,28 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
 
 
 def run_predict(args) -> int:
+    import sys
+    from pathlib import Path
+
     from ..runinfo import set_threads, write_run_info
     from .calibrate import DepthCalibration
-    from .predict import predict_dataset, read_detections
+    from ..data.detections import read_detections, write_detections
+    from .predict import predict_dataset
 
     set_threads(args.threads)
     ds = BopDataset(args.dataset)
+    if args.detections and args.detector:
+        raise DataError("give --detections or --detector, not both")
     dets = read_detections(args.detections) if args.detections else None
+    if args.detector:
+        from .detector.infer import Detector, detect_dataset
+
+        dets = detect_dataset(Detector(args.detector, args.device), ds, args.scene_id, args.split,
+                              parse_id_list(args.images), parse_id_list(args.obj_ids), progress=not args.quiet)
+        print(f"wrote {write_detections(Path(args.out) / 'detections.json', dets)}: {len(dets)} detections")
+    elif dets is None:
+        print("texpose predict: no --detections or --detector: boxes from the ground truth with a fixed jitter "
+              "(a benchmark-only default; real photos need a detector)", file=sys.stderr)
     cal = DepthCalibration.load(args.depth_calibration) if args.depth_calibration else None
     path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, parse_id_list(args.images),
                            parse_id_list(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,

@@ -21,6 +21,7 @@ import torch
 from tqdm import tqdm
 
 from ..data.bop import BopDataset, BopScene
+from ..data.detections import Detection
 from ..data.io import DataError, read_json, write_image, write_json
 from ..data.results import PoseEstimate, read_results, write_results
 from .crops import input_and_output_crops, jitter_bbox, paste_mask
@@ -33,37 +34,6 @@ if TYPE_CHECKING:
     from .calibrate import DepthCalibration
 
 POSE_MODES = ("pnp", "head", "hybrid")
-
-
-@dataclass
-class Detection:
-    scene_id: int
-    im_id: int
-    obj_id: int
-    bbox: list[float]          # [x, y, w, h] pixels
-    score: float = 1.0
-
-
-def read_detections(path: str | Path) -> list[Detection]:
-    """BOP/COCO-style detections JSON -> Detection list (clear errors naming the entry)."""
-    path = Path(path)
-    recs = read_json(path)
-    if isinstance(recs, dict) and "annotations" in recs:  # COCO results wrapped in a dict
-        recs = recs["annotations"]
-    if not isinstance(recs, list):
-        raise DataError(f"{path}: expected a JSON list of detections")
-    out = []
-    for i, r in enumerate(recs):
-        try:
-            im = r["image_id"] if "image_id" in r else r["im_id"]
-            obj = r["category_id"] if "category_id" in r else r["obj_id"]
-            bbox = [float(x) for x in r["bbox"]]
-            if len(bbox) != 4:
-                raise ValueError("bbox needs 4 values [x, y, w, h]")
-            out.append(Detection(int(r.get("scene_id", 0)), int(im), int(obj), bbox, float(r.get("score", 1.0))))
-        except (KeyError, TypeError, ValueError) as e:
-            raise DataError(f"{path}: detection {i}: {e}") from None
-    return out
 
 
 def gt_detections(scene: BopScene, obj_ids: list[int], im_ids: list[int] | None = None, seed: int = 0,

@@ -85,9 +85,68 @@ def pose_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cf
     return terms
 
 
-class PoseTrainer:
+class BudgetTrainer:
+    """The loop that the trainers share: steps to the budget (``cfg.iterations``, or ``cfg.minutes`` of
+    wall-clock time), a progress bar over that budget with the rate and an ETA, a history record every
+    ``cfg.log_every`` steps, checkpoints every ``cfg.checkpoint_every_s``, and at the end the
+    checkpoint, OUT/history.json and OUT/loss_curve.png. Subclasses set ``stage``, ``unit`` (what the
+    rate counts) and ``postfix_keys`` and provide step(), save() and run_info_extra()."""
+
+    stage, unit, postfix_keys = "train", "crops", ("total",)
+
+    def progress_fraction(self) -> float:
+        cfg = self.cfg
+        if cfg.minutes is not None:
+            return self.elapsed / (60.0 * cfg.minutes)
+        return self.iteration / max(cfg.iterations, 1)
+
+    def train(self) -> Path:
+        """Run to the budget (resuming where a checkpoint left off); returns the checkpoint path."""
+        cfg = self.cfg
+        if cfg.threads is not None or cfg.device == "cpu":
+            set_threads(cfg.threads)
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_run_info(self.out, self.stage.replace("-", "_"), cfg, cfg.seed, extra=self.run_info_extra())
+        # the bar counts the budget: iterations, or seconds of a wall-clock budget (so both show an ETA)
+        timed = cfg.minutes is not None
+        bar = tqdm(total=round(60 * cfg.minutes) if timed else cfg.iterations,
+                   initial=round(self.elapsed) if timed else self.iteration, desc=self.stage,
+                   disable=not self.progress, unit="s" if timed else "it",
+                   bar_format=("{l_bar}{bar}| {n:.0f}/{total_fmt} s [{elapsed}<{remaining}{postfix}]"
+                               if timed else None))
+        last_ck = time.monotonic()
+        win_t, win_n = time.monotonic(), 0
+        while self.progress_fraction() < 1.0:
+            t0 = time.monotonic()
+            terms = self.step()
+            dt = time.monotonic() - t0
+            self.elapsed += dt
+            self.iteration += 1
+            win_n += cfg.batch_size
+            bar.update(dt if timed else 1)
+            if self.iteration % cfg.log_every == 0 or self.progress_fraction() >= 1.0:
+                rate = win_n / max(time.monotonic() - win_t, 1e-9)
+                win_t, win_n = time.monotonic(), 0
+                rec = {"iteration": self.iteration, "elapsed_s": round(self.elapsed, 2),
+                       f"{self.unit}_per_s": rate, "lr": self.opt.param_groups[0]["lr"], **terms}
+                self.history.append(rec)
+                bar.set_postfix({"loss" if k == "total" else k: f"{terms[k]:.4f}" for k in self.postfix_keys}
+                                | {f"{self.unit}_s": f"{rate:.0f}"})
+            if time.monotonic() - last_ck > cfg.checkpoint_every_s:
+                self.save()
+                last_ck = time.monotonic()
+        bar.close()
+        path = self.save()
+        write_json(self.out / "history.json", self.history)
+        plot_history(self.history, self.out / "loss_curve.png")
+        return path
+
+
+class PoseTrainer(BudgetTrainer):
     """Trains a PoseNet for ``cfg.obj_ids`` on a CropBank; writes OUT/checkpoint.pt (config, weights,
     optimiser, obj ids, object models, history), OUT/loss_curve.png, OUT/history.json, run info."""
+
+    stage, unit, postfix_keys = "train-pose", "crops", ("total", "xyz", "mask")
 
     def __init__(self, cfg: PoseTrainConfig, objects: list[ObjectModel], bank: CropBank, out_dir: str | Path,
                  resume: bool = True, progress: bool = True):
@@ -135,12 +194,6 @@ class PoseTrainer:
                 self.rng.bit_generator.state = ck["rng"]
                 self.gen.set_state(ck["torch_gen"])
 
-    def progress_fraction(self) -> float:
-        cfg = self.cfg
-        if cfg.minutes is not None:
-            return self.elapsed / (60.0 * cfg.minutes)
-        return self.iteration / max(cfg.iterations, 1)
-
     def save(self) -> Path:
         ck = {"config": to_jsonable(self.cfg), "model_config": to_jsonable(self.cfg.model),
               "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
@@ -170,47 +223,8 @@ class PoseTrainer:
         self.opt.step()
         return {k: float(v.detach()) for k, v in terms.items()}
 
-    def train(self) -> Path:
-        """Run to the budget (resuming where a checkpoint left off); returns the checkpoint path."""
-        cfg = self.cfg
-        if cfg.threads is not None or cfg.device == "cpu":
-            set_threads(cfg.threads)
-        self.out.mkdir(parents=True, exist_ok=True)
-        write_run_info(self.out, "train_pose", cfg, cfg.seed,
-                       extra={"n_crops": len(self.bank), "parameters": count_parameters(self.model)})
-        # the bar counts the budget: iterations, or seconds of a wall-clock budget (so both show an ETA)
-        timed = cfg.minutes is not None
-        bar = tqdm(total=round(60 * cfg.minutes) if timed else cfg.iterations,
-                   initial=round(self.elapsed) if timed else self.iteration, desc="train-pose",
-                   disable=not self.progress, unit="s" if timed else "it",
-                   bar_format=("{l_bar}{bar}| {n:.0f}/{total_fmt} s [{elapsed}<{remaining}{postfix}]"
-                               if timed else None))
-        last_ck = time.monotonic()
-        win_t, win_n = time.monotonic(), 0
-        while self.progress_fraction() < 1.0:
-            t0 = time.monotonic()
-            terms = self.step()
-            dt = time.monotonic() - t0
-            self.elapsed += dt
-            self.iteration += 1
-            win_n += cfg.batch_size
-            bar.update(dt if timed else 1)
-            if self.iteration % cfg.log_every == 0 or self.progress_fraction() >= 1.0:
-                rate = win_n / max(time.monotonic() - win_t, 1e-9)
-                win_t, win_n = time.monotonic(), 0
-                rec = {"iteration": self.iteration, "elapsed_s": round(self.elapsed, 2), "crops_per_s": rate,
-                       "lr": self.opt.param_groups[0]["lr"], **terms}
-                self.history.append(rec)
-                bar.set_postfix(loss=f"{terms['total']:.4f}", xyz=f"{terms['xyz']:.4f}",
-                                mask=f"{terms['mask']:.3f}", crops_s=f"{rate:.0f}")
-            if time.monotonic() - last_ck > cfg.checkpoint_every_s:
-                self.save()
-                last_ck = time.monotonic()
-        bar.close()
-        path = self.save()
-        write_json(self.out / "history.json", self.history)
-        plot_history(self.history, self.out / "loss_curve.png")
-        return path
+    def run_info_extra(self) -> dict:
+        return {"n_crops": len(self.bank), "parameters": count_parameters(self.model)}
 
 
 def plot_history(history: list[dict], path: str | Path) -> None:
@@ -224,7 +238,7 @@ def plot_history(history: list[dict], path: str | Path) -> None:
 
     it = [h["iteration"] for h in history]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    for k in ("total", "mask", "xyz", "rot", "site"):
+    for k in ("total", "mask", "xyz", "rot", "site", "heat", "size", "offset"):
         if k in history[0]:
             ax.plot(it, [h[k] for h in history], label=k)
     ax.set_yscale("log")
@@ -238,15 +252,23 @@ def plot_history(history: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
-    """A train-pose checkpoint as a dict (clear error if the file is not one)."""
+def read_checkpoint(path: str | Path, what: str, device: str = "cpu") -> dict:
+    """A torch checkpoint file as loaded; a clear error naming ``what`` (e.g. "pose checkpoint") if it
+    is missing or unreadable."""
     path = Path(path)
     if not path.is_file():
-        raise DataError(f"{path}: pose checkpoint not found")
+        raise DataError(f"{path}: {what} not found")
     try:
-        ck = torch.load(path, map_location=device, weights_only=False)
+        return torch.load(path, map_location=device, weights_only=False)
     except Exception as e:  # torch raises several types for a corrupt file
-        raise DataError(f"{path}: cannot read the pose checkpoint ({e})") from None
+        raise DataError(f"{path}: cannot read the {what} ({e})") from None
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
+    """A train-pose checkpoint as a dict (clear error if the file is not one)."""
+    ck = read_checkpoint(path, "pose checkpoint", device)
+    if not isinstance(ck, dict):
+        raise DataError(f"{path}: not a texpose pose checkpoint")
     for k in ("model", "model_config", "obj_ids", "objects"):
         if k not in ck:
             raise DataError(f"{path}: not a texpose pose checkpoint (no {k!r})")
@@ -282,4 +304,4 @@ def select_objects(ck: dict, obj_ids: list[int]) -> dict:
 
 
 __all__ = ["PoseTrainer", "pose_losses", "lr_factor", "load_checkpoint", "model_from_checkpoint", "select_objects",
-           "plot_history", "batch_tensors", "freeze_batchnorm"]
+           "plot_history", "batch_tensors", "BudgetTrainer", "freeze_batchnorm"]
