@@ -55,7 +55,9 @@ PRESETS = {  # config overrides (texpose/pipeline/config.py)
              "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
              "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
              "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
-             "pseudo": {"max_evals": 40}},
+             "pseudo": {"max_evals": 40},
+             "detect": {"scenes": {"frames": 16, "objects_per_frame": 3, "render": {"samples": 2}},
+                        "iterations": 30, "batch_size": 4}},
     "cpu": {},
     "gpu": {"device": "cuda",  # the pose part is texpose train-pose --preset gpu (texpose.pose.config.pose_recipe)
             "pose": {"num_synth": 4000, "model": {"input_size": 256, "backbone": "efficientnet-lite0"},
