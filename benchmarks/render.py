@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -41,8 +42,29 @@ from texpose.render.spec import job_from_dict  # noqa: E402
 
 LMO = REPO / ".." / "shared" / "data" / "lmo"
 OURS = {"samples": 8, "adaptive_threshold": 0.05, "denoise": "none", "max_bounces": 3}
-BPROC = {"samples": 50, "adaptive_threshold": 0.01, "denoise": "oidn", "max_bounces": 3,
+BPROC = {"samples": 50, "adaptive_threshold": 0.01, "denoise": "cycles", "max_bounces": 3,
          "label_render": "separate", "filter_width": 1.5}
+# the converged reference of the quality measure: the same frames (scene, seed, light, poses)
+REFERENCE = {"samples": 1024, "adaptive_threshold": 0.002, "denoise": "none", "max_bounces": 3}
+# ... and for anti-aliased colour (a 1.5 px pixel filter, labels from a separate point-sampled pass)
+REFERENCE_AA = {**REFERENCE, "label_render": "separate", "filter_width": 1.5}
+QUALITY_CONFIGS = {
+    "8 spp": {**OURS},
+    "4 spp + oidn fast": {**OURS, "samples": 4, "denoise": "oidn", "denoise_quality": "fast"},
+    "8 spp + oidn fast": {**OURS, "denoise": "oidn", "denoise_quality": "fast"},
+    "16 spp + oidn fast": {**OURS, "samples": 16, "denoise": "oidn", "denoise_quality": "fast"},
+    "8 spp + oidn balanced": {**OURS, "denoise": "oidn", "denoise_quality": "balanced"},
+    "8 spp + oidn fast, clamp 1": {**OURS, "denoise": "oidn", "denoise_quality": "fast", "clamp_indirect": 1.0},
+    "16 spp + oidn fast, clamp 1": {**OURS, "samples": 16, "denoise": "oidn", "denoise_quality": "fast",
+                                    "clamp_indirect": 1.0},
+    "8 spp, no adaptive + oidn fast": {**OURS, "adaptive_threshold": 0.0, "denoise": "oidn", "denoise_quality": "fast"},
+    "4 spp + oidn fast, AA": {**OURS, "samples": 4, "denoise": "oidn", "denoise_quality": "fast",
+                              "label_render": "separate", "filter_width": 1.5},
+    "8 spp + oidn fast, AA": {**OURS, "denoise": "oidn", "denoise_quality": "fast", "label_render": "separate",
+                              "filter_width": 1.5},
+    "32 spp + oidn balanced": {**OURS, "samples": 32, "denoise": "oidn", "denoise_quality": "balanced"},
+    "blenderproc": BPROC,
+}
 
 
 def scene_jobs(out: Path, n_crops: int, n_scenes: int) -> dict[str, dict]:
@@ -93,6 +115,80 @@ def accuracy(out: Path, name: str, casters) -> dict:
             "reproj_px_max": max(a.reproj_px_max for a in accs)}
 
 
+def _images(out: Path, name: str, sub: str) -> dict[str, np.ndarray]:
+    import cv2
+
+    return {p.name: cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            for p in sorted((out / name / "train_pbr").glob(f"*/{sub}/*.png"))}
+
+
+def image_quality(out: Path, name: str, ref: str) -> dict:
+    """PSNR / SSIM (11 x 11 Gaussian, kornia) of run ``name``'s RGB against run ``ref``'s over whole
+    frames and inside the union of the objects' visible masks (the reference's)."""
+    import kornia
+    import torch
+
+    got, want = _images(out, name, "rgb"), _images(out, ref, "rgb")
+    masks = _images(out, ref, "mask_visib")
+    ps_f, ps_m, ss_f, ss_m = [], [], [], []
+    for k, a in want.items():
+        b = got[k]
+        stem = k.split(".")[0]
+        m = np.zeros(a.shape[:2], bool)
+        for mk, mv in masks.items():
+            if mk.startswith(stem + "_"):
+                m |= mv > 0
+        a32, b32 = a.astype(np.float64) / 255, b.astype(np.float64) / 255
+        se = ((a32 - b32) ** 2).mean(-1)
+        ps_f.append(-10 * np.log10(max(se.mean(), 1e-12)))
+        ps_m.append(-10 * np.log10(max(se[m].mean(), 1e-12)) if m.any() else np.nan)
+        t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1)[None].float()  # noqa: E731
+        ss = kornia.metrics.ssim(t(a32), t(b32), 11).mean(1)[0].numpy()
+        ss_f.append(ss.mean())
+        ss_m.append(ss[m].mean() if m.any() else np.nan)
+    f = lambda v: float(np.nanmean(v))  # noqa: E731
+    return {"psnr_frame": f(ps_f), "psnr_mask": f(ps_m), "ssim_frame": f(ss_f), "ssim_mask": f(ss_m),
+            "psnr_mask_min": float(np.nanmin(ps_m))}
+
+
+def quality_benchmark(out: Path, jobs: dict, cores: int, device: str, configs: list[str]) -> dict:
+    """Throughput and image quality against the converged reference, per configuration and scene."""
+    rows = {}
+    aa = lambda c: QUALITY_CONFIGS[c].get("label_render") == "separate"  # noqa: E731
+    for scene, base in jobs.items():
+        for kind, ref_cfg in (("reference", REFERENCE), ("reference_aa", REFERENCE_AA)):
+            ref = f"{scene}_{kind}"
+            if not any(aa(c) == (kind == "reference_aa") for c in configs):
+                continue
+            if (out / ref / "train_pbr").is_dir():  # rendered by an earlier run into the same --out: reused
+                print(f"  {scene:9s} {kind}: reusing {out / ref}")
+                continue
+            r = run(ref, base, ref_cfg, out, 1, cores, device)
+            print(f"  {scene:9s} {kind} ({ref_cfg['samples']} spp, adaptive {ref_cfg['adaptive_threshold']}, filter "
+                  f"{ref_cfg.get('filter_width', 0.01)} px): {1 / r['fps']:.1f} s per frame", flush=True)
+        for cfg in configs:
+            ref = f"{scene}_reference_aa" if aa(cfg) else f"{scene}_reference"
+            name = f"{scene}_{cfg.replace(' ', '').replace('+', '_').replace(',', '')}"
+            if (out / name).exists():  # a timed run needs a fresh folder
+                shutil.rmtree(out / name)
+            r = run(name, base, QUALITY_CONFIGS[cfg], out, 1, cores, device)
+            r.update(image_quality(out, name, ref))
+            rows[(scene, cfg)] = r
+            print(f"  {scene:9s} {cfg:22s} {1 / r['fps']:6.3f} s/frame (render {r['render_s']:.3f})  PSNR frame "
+                  f"{r['psnr_frame']:5.2f} dB, masks {r['psnr_mask']:5.2f} (worst frame {r['psnr_mask_min']:5.2f}); "
+                  f"SSIM {r['ssim_frame']:.4f} / {r['ssim_mask']:.4f}", flush=True)
+    print("\n| frame | configuration | s per labelled frame | PSNR frame / masks (dB) | SSIM frame / masks | "
+          "speed vs blenderproc-style |\n|---|---|---|---|---|---|")
+    for scene in jobs:
+        b = rows.get((scene, "blenderproc"))
+        for cfg in configs:
+            r = rows[(scene, cfg)]
+            sp = f"{r['fps'] / b['fps']:.1f}x" if b else "-"
+            print(f"| {scene} | {cfg} | {1 / r['fps']:.3f} | {r['psnr_frame']:.1f} / {r['psnr_mask']:.1f} | "
+                  f"{r['ssim_frame']:.3f} / {r['ssim_mask']:.3f} | {sp} |")
+    return {f"{k[0]}/{k[1]}": v for k, v in rows.items()}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--crops", type=int, default=12, help="frames per crop run")
@@ -100,12 +196,23 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2, help="interleaved repetitions (best counts)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--device", default="cpu", choices=("cpu", "cuda", "optix"))
+    ap.add_argument("--quality", action="store_true",
+                    help="image quality against a converged reference (1024 spp) instead of the speed runs")
+    ap.add_argument("--configs", default=";".join(QUALITY_CONFIGS),
+                    help=f"--quality: semicolon-separated configurations of {list(QUALITY_CONFIGS)}")
+    ap.add_argument("--only", default=None, help="one scene: crop128 or scene640")
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="texpose_bench_render_"))
     cores = len(os.sched_getaffinity(0))
     jobs = scene_jobs(out, a.crops, a.scenes)
     casters = {int(p.stem[4:]): MeshRaycaster(load_mesh(p)) for p in sorted((LMO / "models").glob("obj_*.ply"))}
     print(f"render benchmark: {cores} cores, device {a.device}, outputs in {out}")
+    if a.only:
+        jobs = {a.only: jobs[a.only]}
+    if a.quality:
+        rows = quality_benchmark(out, jobs, cores, a.device, a.configs.split(";"))
+        (out / "render_quality.json").write_text(json.dumps(rows, indent=2))
+        return 0
     rows = {}
     configs = [("ours", OURS, 1, cores), ("blenderproc", BPROC, 1, cores)]
     if cores >= 2:

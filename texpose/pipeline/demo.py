@@ -54,7 +54,9 @@ class DemoConfig:
     focal_px: float = 560.0
     distance_mm: tuple[float, float] = (300.0, 420.0)
     samples: int = 32
-    denoise: str = "oidn"  # Monte-Carlo speckle in the 'photos' would otherwise be learned as texture
+    # Cycles' own denoiser (what the demo's figures were measured with): Monte-Carlo speckle in the "photos"
+    # would otherwise be learned as texture
+    denoise: str = "cycles"
     rot_deg: float = 5.0
     lateral_mm: float = 5.0
     depth_frac: float = 0.02

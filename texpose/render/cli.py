@@ -11,7 +11,8 @@ from pathlib import Path
 
 from ..data.bop import read_camera, read_scene_gt
 from ..data.io import DataError, parse_id_list
-from .spec import (CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings, load_job)
+from .spec import (DENOISERS, QUALITY_PRESETS, CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec,
+                   RenderSettings, load_job, quality_settings)
 
 
 def add_render_parser(subparsers) -> argparse.ArgumentParser:
@@ -29,7 +30,12 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--camera-json", default=None, help="BOP camera.json for width/height (re-render mode)")
     p.add_argument("--width", type=int, default=None)
     p.add_argument("--height", type=int, default=None)
+    p.add_argument("--quality", choices=tuple(QUALITY_PRESETS), default=None,
+                   help="named Cycles settings: fast (8 spp, no denoiser; the default), clean (8 spp + Open Image "
+                        "Denoise), high (32 spp + OIDN balanced); --samples/--denoise override them")
     p.add_argument("--samples", type=int, default=None)
+    p.add_argument("--denoise", choices=DENOISERS, default=None,
+                   help="none, oidn (one denoiser per worker, beauty pass only) or cycles (Cycles' own, per frame)")
     p.add_argument("--shards", type=int, default=None)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="Blender threads per worker")
@@ -85,7 +91,11 @@ def job_from_args(a: argparse.Namespace) -> JobSpec:
         job.recipe.name = a.recipe
     if a.backgrounds:
         job.recipe.images = str(Path(a.backgrounds).resolve())
-    for k_arg, obj, attr in (("samples", job.render, "samples"), ("shards", job, "shards"),
+    if a.quality:
+        for k, v in quality_settings(a.quality, "--quality").items():
+            setattr(job.render, k, v)
+    for k_arg, obj, attr in (("samples", job.render, "samples"), ("denoise", job.render, "denoise"),
+                             ("shards", job, "shards"),
                              ("workers", job, "workers"), ("device", job.render, "device"),
                              ("seed", job, "seed"), ("split", job, "split"), ("width", job.camera, "width"),
                              ("height", job.camera, "height")):

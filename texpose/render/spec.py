@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ConfigError, from_dict, load_mapping
+from ..config import ConfigError, expand_dotted, from_dict, load_mapping
 from ..data.io import DataError
 
 RECIPES = ("black", "plain", "hdri", "images", "room")
@@ -163,11 +163,35 @@ class RecipeSpec:
     params: dict[str, Any] = field(default_factory=dict)
 
 
+DENOISERS = ("none", "oidn", "cycles")
+DENOISE_QUALITIES = ("fast", "balanced", "high")
+# ``--quality`` / ``render.quality``: named Cycles settings, measured against a converged reference of the
+# same frames (benchmarks/render.py --quality, 640 x 480, 2 cores, PSNR inside the object masks / over the
+# frame): fast 21.8 / 33.4 dB (visible grain and fireflies), clean 29.5 / 40.7 dB, high 32 spp + the
+# balanced denoiser. ``fast`` is RenderSettings' defaults until the pose measurement of issue 27 decides.
+QUALITY_PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {"samples": 8, "adaptive_threshold": 0.05, "denoise": "none"},
+    "clean": {"samples": 8, "adaptive_threshold": 0.05, "denoise": "oidn", "denoise_quality": "fast"},
+    "high": {"samples": 32, "adaptive_threshold": 0.01, "denoise": "oidn", "denoise_quality": "balanced"},
+}
+
+
+def quality_settings(name: str, where: str = "render.quality") -> dict[str, Any]:
+    """The RenderSettings values of a named quality preset."""
+    if name not in QUALITY_PRESETS:
+        raise JobError(f"{where}: {name!r} not in {tuple(QUALITY_PRESETS)}")
+    return dict(QUALITY_PRESETS[name])
+
+
 @dataclass
 class RenderSettings:
     """Cycles settings.
 
-    samples / adaptive_threshold (0 = off); denoise: ``none`` or ``oidn``;
+    samples / adaptive_threshold (0 = off); denoise: ``none``, ``oidn`` (one persistent Open Image
+    Denoise filter per worker on the beauty pass, guided by Cycles' albedo and normal passes; quality
+    ``denoise_quality``: fast / balanced / high) or ``cycles`` (Cycles' own OIDN, set up per frame: the
+    BlenderProc way, for comparisons); clamp_indirect (Cycles' indirect sample clamp, 0 = off) and
+    filter_glossy (its blur of glossy paths) remove fireflies; light_tree: Cycles' light tree;
     max_bounces; supersample: odd factor s: the image is rendered at s x the
     resolution with pixel-centre samples, labels are read at the centre sub-pixel
     (exact) and RGB is box-filtered (anti-aliased); threads 0 = all cores;
@@ -182,6 +206,10 @@ class RenderSettings:
     samples: int = 8
     adaptive_threshold: float = 0.05
     denoise: str = "none"
+    denoise_quality: str = "fast"
+    clamp_indirect: float = 10.0
+    filter_glossy: float = 1.0
+    light_tree: bool = False
     max_bounces: int = 3
     supersample: int = 1
     device: str = "cpu"
@@ -294,8 +322,12 @@ class JobSpec:
         s = self.render
         if s.samples < 1:
             err.add(f"render.samples: must be >= 1, got {s.samples}")
-        if s.denoise not in ("none", "oidn"):
-            err.add(f"render.denoise: {s.denoise!r} not in ('none', 'oidn')")
+        if s.denoise not in DENOISERS:
+            err.add(f"render.denoise: {s.denoise!r} not in {DENOISERS}")
+        if s.denoise_quality not in DENOISE_QUALITIES:
+            err.add(f"render.denoise_quality: {s.denoise_quality!r} not in {DENOISE_QUALITIES}")
+        if s.clamp_indirect < 0 or s.filter_glossy < 0:
+            err.add(f"render.clamp_indirect / filter_glossy: must be >= 0, got {s.clamp_indirect} / {s.filter_glossy}")
         if s.supersample < 1 or s.supersample % 2 == 0:
             err.add(f"render.supersample: must be an odd factor >= 1, got {s.supersample}")
         if s.device not in DEVICES:
@@ -335,9 +367,13 @@ def job_from_dict(d: dict, base_dir: str | Path = ".", where: str = "job") -> Jo
     for req in ("objects", "out_dir"):
         if req not in d:
             raise JobError(f"{where}: missing required key {req!r}")
-    d = dict(d)
-    d.setdefault("base_dir", str(base_dir))
     try:
+        d = expand_dotted(dict(d), where)
+        d.setdefault("base_dir", str(base_dir))
+        r = d.get("render")
+        if isinstance(r, dict) and "quality" in r:  # a preset; keys given next to it win
+            r = dict(r)
+            d["render"] = {**quality_settings(str(r.pop("quality")), f"{where}: render.quality"), **r}
         return from_dict(JobSpec, d, where)
     except ConfigError as e:
         raise JobError(str(e)) from None

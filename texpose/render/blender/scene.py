@@ -128,15 +128,17 @@ class BlenderScene:
         cy.use_adaptive_sampling = s.adaptive_threshold > 0
         if s.adaptive_threshold > 0:
             cy.adaptive_threshold = float(s.adaptive_threshold)
-        cy.use_denoising = s.denoise == "oidn"
-        if s.denoise == "oidn":
+        cy.use_denoising = s.denoise == "cycles"  # Cycles' own OIDN: BlenderProc's way, for comparisons
+        if s.denoise == "cycles":
             cy.denoiser = "OPENIMAGEDENOISE"
         cy.max_bounces = int(s.max_bounces)
         cy.diffuse_bounces = min(cy.diffuse_bounces, int(s.max_bounces))
         cy.glossy_bounces = min(cy.glossy_bounces, int(s.max_bounces))
         cy.transmission_bounces = min(cy.transmission_bounces, int(s.max_bounces))
         cy.caustics_reflective = cy.caustics_refractive = False
-        cy.use_light_tree = False  # measured: ~40 % faster here with few lights and an HDRI
+        cy.use_light_tree = bool(s.light_tree)  # off: ~40 % faster here with few lights and an HDRI
+        cy.sample_clamp_indirect = float(s.clamp_indirect)  # fireflies from indirect light (0 = no clamp)
+        cy.blur_glossy = float(s.filter_glossy)
         cy.pixel_filter_type = "GAUSSIAN"  # Cycles ignores the width of BOX (always 1 px)
         # all samples through the pixel centre: exact labels (a separate label render may blur colour)
         cy.filter_width = 0.01 if s.label_render == "same" else float(s.filter_width)
@@ -149,6 +151,12 @@ class BlenderScene:
         vl.use_pass_object_index = True
         vl.use_pass_normal = True
         vl.pass_alpha_threshold = 0.0  # index/depth from any surface hit, not only opaque enough ones
+        vl.cycles.denoising_store_passes = s.denoise == "oidn"  # albedo and normal guides for our OIDN
+        self.denoiser = None
+        if s.denoise == "oidn":
+            from .oidn import Denoiser
+
+            self.denoiser = Denoiser(s.denoise_quality, threads=r.threads, device=s.device)
 
         cam = bpy.data.cameras.new("cam")
         cam.sensor_fit = "HORIZONTAL"
@@ -485,7 +493,14 @@ class BlenderScene:
         dt = time.perf_counter() - t0
         ch = read_exr(path)
         path.unlink(missing_ok=True)
-        return passes_from_channels(ch), dt
+        passes = passes_from_channels(ch)
+        if self.denoiser is not None:  # the beauty pass only: the labels stay point samples
+            t1 = time.perf_counter()
+            g = lambda name: np.stack([_channel(ch, f".{name}.{c}") for c in name_axes(name)], -1)  # noqa: E731
+            passes.rgba[..., :3] = self.denoiser.denoise(passes.rgba[..., :3], g("Denoising Albedo"),
+                                                         g("Denoising Normal"))
+            dt += time.perf_counter() - t1
+        return passes, dt
 
     def render_labels(self, plan: FramePlan) -> tuple[RenderPasses, float]:
         """A second, label-only render (1 sample, point-sampled pixels) of the
@@ -504,6 +519,8 @@ class BlenderScene:
         return passes_from_channels(ch), dt
 
     def close(self) -> None:
+        if self.denoiser is not None:
+            self.denoiser.close()
         for p in self.tmp.glob("*"):
             p.unlink(missing_ok=True)
         self.tmp.rmdir()
@@ -531,14 +548,22 @@ def _set(socket, value) -> None:
         socket.default_value = value
 
 
+def _channel(ch: dict[str, np.ndarray], name: str) -> np.ndarray:
+    for k, v in ch.items():
+        if k.endswith(name):
+            return v
+    raise KeyError(f"render result lacks channel *{name} (have {sorted(ch)})")
+
+
+def name_axes(name: str) -> str:
+    return "XYZ" if name.endswith("Normal") else "RGB"
+
+
 def passes_from_channels(ch: dict[str, np.ndarray]) -> RenderPasses:
     """Named channels of Blender's multilayer EXR -> :class:`RenderPasses` (mm)."""
 
     def get(name):
-        for k, v in ch.items():
-            if k.endswith(name):
-                return v
-        raise KeyError(f"render result lacks channel *{name} (have {sorted(ch)})")
+        return _channel(ch, name)
 
     rgba = np.stack([get(".Combined." + c) for c in "RGBA"], -1)
     index = np.rint(get(".IndexOB.X") if any(k.endswith(".IndexOB.X") for k in ch)

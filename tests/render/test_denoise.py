@@ -1,0 +1,96 @@
+"""Render quality: the worker's Open Image Denoise filter, quality presets, labels untouched by denoising."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from texpose.render.accuracy import chunk_accuracy
+from texpose.render.spec import JobError, job_from_dict, quality_settings
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_quality_presets_expand_under_explicit_keys(gen_mesh_path):
+    d = {"objects": [{"path": str(gen_mesh_path), "obj_id": 1}], "out_dir": "o"}
+    job = job_from_dict({**d, "render": {"quality": "clean"}}).validate()
+    assert (job.render.samples, job.render.denoise, job.render.denoise_quality) == (8, "oidn", "fast")
+    job = job_from_dict({**d, "render.quality": "high", "render.samples": 64}).validate()
+    assert (job.render.samples, job.render.denoise, job.render.denoise_quality) == (64, "oidn", "balanced")
+    assert job_from_dict(d).render.denoise == quality_settings("fast")["denoise"] == "none"  # the defaults
+    with pytest.raises(JobError, match=r"render\.quality: 'ultra' not in"):
+        job_from_dict({**d, "render": {"quality": "ultra"}})
+    with pytest.raises(JobError, match=r"render\.denoise_quality"):
+        job_from_dict({**d, "render": {"denoise_quality": "slow"}}).validate()
+
+
+def _denoiser_script(code: str) -> str:
+    """bpy only in texpose/render/blender: the denoiser runs in a subprocess, as in a worker."""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+def test_oidn_denoiser_removes_noise_and_keeps_edges():
+    out = _denoiser_script("""
+import numpy as np
+from texpose.render.blender.oidn import Denoiser, DenoiserError
+rng = np.random.default_rng(0)
+y, x = np.mgrid[0:96, 0:128] / 96.0
+clean = np.stack([0.2 + 0.5 * x, 0.3 + 0.2 * y, np.where(x > 0.6, 0.8, 0.1)], -1).astype(np.float32)
+albedo = clean.copy()
+normal = np.zeros_like(clean); normal[..., 2] = 1.0
+noisy = (clean * rng.gamma(4.0, 0.25, clean.shape)).astype(np.float32)  # Monte-Carlo-like speckle
+d = Denoiser("fast", threads=1)
+den = d.denoise(noisy, albedo, normal)
+psnr = lambda a: -10 * np.log10(((a - clean) ** 2).mean())
+small = d.denoise(noisy[:32, :48], albedo[:32, :48], normal[:32, :48])  # a new size: a new filter
+d.close()
+try:
+    Denoiser("ultra")
+    print("no error")
+except DenoiserError as e:
+    print("error", e)
+import json
+print(json.dumps({"in": psnr(noisy), "out": psnr(den), "small": small.shape,
+                  "right": float(np.abs(den[:, 80:] - clean[:, 80:]).mean())}))
+""")
+    lines = out.strip().splitlines()
+    assert lines[-2].startswith("error denoise quality 'ultra'")
+    r = json.loads(lines[-1])
+    assert r["out"] > r["in"] + 10, r  # speckle gone
+    assert r["small"] == [32, 48, 3]
+    assert r["right"] < 0.03, r  # the flat right half (past the edge at x = 0.6) restored
+
+
+@pytest.mark.blender
+def test_denoised_render_keeps_exact_labels(tiny_job, lmo_root):
+    """The denoiser touches the beauty pass only: masks, depth and xyz are the undenoised job's, exactly."""
+    from texpose.data.io import read_image
+    from texpose.geometry.mesh import load_mesh
+    from texpose.geometry.raycast import MeshRaycaster
+    from texpose.render.runner import run_job
+
+    duck = lmo_root / "models" / "obj_000009.ply"
+    objs = [{"path": str(duck), "obj_id": 9}]
+    outs = {}
+    for dn in ("none", "oidn"):
+        d = tiny_job(objs, num_frames=2, name=dn, recipe={"name": "hdri"},
+                     render={"samples": 2, "threads": 1, "denoise": dn})
+        outs[dn] = run_job(job_from_dict(d).validate(), progress=False) / "train_pbr" / "000000"
+    _check = chunk_accuracy(outs["oidn"], {9: MeshRaycaster(load_mesh(duck))})
+    assert _check.iou_min >= 0.995 and _check.depth_mm_median <= 0.5, _check
+    for sub, name in (("mask_visib", "000000_000000.png"), ("depth", "000000.png"), ("mask", "000001_000000.png")):
+        a, b = read_image(outs["none"] / sub / name), read_image(outs["oidn"] / sub / name)
+        assert np.array_equal(a, b), sub
+    a = read_image(outs["none"] / "rgb" / "000000.png").astype(float)
+    b = read_image(outs["oidn"] / "rgb" / "000000.png").astype(float)
+    m = read_image(outs["none"] / "mask_visib" / "000000_000000.png") > 0
+    # 2 spp grain: the denoised object is smoother (less high-frequency energy) but the same colour
+    hf = lambda im: np.abs(np.diff(im, axis=1))[m[:, 1:] & m[:, :-1]].mean()  # noqa: E731
+    assert hf(b) < 0.7 * hf(a), (hf(a), hf(b))
+    assert abs(a[m].mean() - b[m].mean()) < 12
