@@ -223,6 +223,11 @@ def test_cli_rerender_flags_pick_images_and_backgrounds(lmo_root, tmp_path):
                                     "out_dir": "o"}))
     with pytest.raises(DataError, match="--images picks images of --poses"):
         job_from_args(ap.parse_args(["render", str(job_file), "--images", "3"]))
+    # --quality sets the preset's settings; --samples given beside it wins
+    job = job_from_args(ap.parse_args(["render", str(job_file), "--quality", "high", "--samples", "16"]))
+    assert (job.render.samples, job.render.denoise, job.render.denoise_quality) == (16, "oidn", "balanced")
+    job = job_from_args(ap.parse_args(["render", str(job_file), "--denoise", "cycles"]))
+    assert (job.render.samples, job.render.denoise) == (8, "cycles")
 
 
 @pytest.mark.parametrize("name", ["plain", "hdri", "images"])
