@@ -32,7 +32,8 @@ def test_demo_pipeline_tiny(tmp_path):
     out = Path(cfg.out)
     for f in ("side_by_side.png", "report.json", "initial_poses.json", "run_info_demo.json",
               "baked/obj_000001.obj", "baked/obj_000001.mtl", "baked/obj_000001.png", "baked/obj_000001.glb",
-              "baked/obj_000001.ply", "baked/obj_000001_vc.ply", "baked/models_info.json", "baked/report.json"):
+              "baked/obj_000001.ply", "baked/obj_000001_vc.ply", "baked/models_info.json", "baked/report.json",
+              "baked/obj_000001.usda", "baked/obj_000001.usdz"):
         assert (out / f).is_file(), f
     assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                                    "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
@@ -50,6 +51,12 @@ def test_demo_pipeline_tiny(tmp_path):
     # the baked BOP PLY is a drop-in textured model in mm
     m = load_mesh(out / "baked" / "obj_000001.ply")
     assert m.uv is not None and m.texture is not None and m.texture.shape[:2] == (256, 256)
+    # the GLB as glTF viewers expect it: metres, BOP's +z as glTF's +Y; texpose reads it back in mm
+    import trimesh
+
+    g = trimesh.load(out / "baked" / "obj_000001.glb", force="mesh", process=False)
+    np.testing.assert_allclose(g.extents, m.extent[[0, 2, 1]] / 1000.0, rtol=1e-5)
+    np.testing.assert_allclose(load_mesh(out / "baked" / "obj_000001.glb").vertices, m.vertices, atol=1e-3)
 
 
 def _run(*args, timeout=600):
@@ -126,6 +133,6 @@ def test_dataset_mode_lmo_tiny(lmo_root, lmo_scene, tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     rep = json.loads((out / "report.json").read_text())
     assert rep["n_views"] == 4 and rep["atlas_resolution"] == 256
-    for ext in ("obj", "mtl", "png", "glb", "ply"):
+    for ext in ("obj", "mtl", "png", "glb", "ply", "usda", "usdz"):
         assert (out / f"obj_000009.{ext}").is_file()
     assert (out / "preview_real_cad_field_baked.png").is_file()

@@ -55,7 +55,13 @@ EXECUTION_ONLY = frozenset({"threads", "progress", "workers"})
 
 def config_key(cfg: Any) -> Any:
     """A stage config (nested dataclasses) as its part of a stage key: every field but the
-    EXECUTION_ONLY ones, so that the key follows the config without a hand-typed list."""
+    EXECUTION_ONLY ones, so that the key follows the config without a hand-typed list. A dataclass's
+    ``KEY_SINCE`` maps fields added later to the default that behaves as before: at that value they are
+    left out, so that caches and finished stages of earlier versions keep their keys."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        since = getattr(cfg, "KEY_SINCE", {})
+        return {f.name: config_key(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
+                if f.name not in EXECUTION_ONLY and not (f.name in since and getattr(cfg, f.name) == since[f.name])}
     d = to_jsonable(cfg)
     if isinstance(d, dict):
         return {k: config_key(v) for k, v in d.items() if k not in EXECUTION_ONLY}

@@ -27,13 +27,22 @@ def _blender_view(kind: str, path: Path, tmp_path: Path) -> dict:
 
 
 @pytest.mark.blender
-@pytest.mark.parametrize("kind", ["obj", "glb"])
+@pytest.mark.parametrize("kind", ["obj", "glb", "glb_bop", "usda", "usdz"])
 def test_blender_import(baked_sphere, tmp_path, kind):
+    from texpose.bake.export import export_glb
+
     res, out = baked_sphere
     tm = res.baked.textured
-    d = _blender_view(kind, out / f"obj_000003.{kind}", tmp_path)
+    path = out / f"obj_000003.{kind}"
+    if kind == "glb_bop":  # --glb-frame bop: mm in the BOP axes
+        path = export_glb(tm, tmp_path / "obj_000003_bop.glb", frame="bop")
+    d = _blender_view(kind[:3], path, tmp_path)
     xyz = d["loop_xyz"]
-    if kind == "glb":  # the glTF importer turns Y-up into Blender's Z-up: (x, y, z) -> (x, -z, y)
+    if kind in ("glb", "usda", "usdz"):
+        # glTF by the spec: Blender shows metres, and its Y-up -> Z-up import undoes our +z -> +Y node, so
+        # the object stands upright at the BOP coordinates / 1000
+        xyz = xyz * 1000.0
+    elif kind == "glb_bop":  # the importer turns Y-up into Blender's Z-up: (x, y, z) -> (x, -z, y)
         xyz = np.stack([xyz[:, 0], xyz[:, 2], -xyz[:, 1]], 1)
     # every face corner Blender has is one of our vertices, position and uv both (seam
     # copies share a position and differ in uv), and every vertex is used
@@ -42,12 +51,15 @@ def test_blender_import(baked_sphere, tmp_path, kind):
     assert dist.max() < 1e-2
     assert len(np.unique(nn)) == len(tm.vertices)
     np.testing.assert_allclose(xyz, tm.vertices[nn], atol=1e-3)
+    if kind in ("glb", "usda", "usdz"):  # the real size in metres
+        ext = d["loop_xyz"].max(0) - d["loop_xyz"].min(0)
+        np.testing.assert_allclose(ext, (tm.vertices.max(0) - tm.vertices.min(0)) / 1000.0, atol=1e-6)
     np.testing.assert_allclose(d["loop_uv"], tm.uv[nn], atol=1e-5)
     # the image node holds our texture; Blender stores row 0 at the bottom
     img = (np.asarray(d["image"])[::-1, :, :3] * 255).round().astype(np.uint8)
     assert img.shape == tm.texture.shape
     assert np.abs(img.astype(int) - tm.texture).max() <= 1
-    if kind == "obj":
+    if kind in ("obj", "usda"):
         assert Path(str(d["image_name"])).name == "obj_000003.png"
     assert bool(d["linked"]) and float(d["roughness"]) == 1.0 and float(d["metallic"]) == 0.0
     # what Blender would shade at each corner is the field's colour there
@@ -55,7 +67,8 @@ def test_blender_import(baked_sphere, tmp_path, kind):
 
 
 @pytest.mark.blender
-def test_blender_render_matches_field(baked_sphere, tmp_path):
+@pytest.mark.parametrize("ext", ["obj", "glb", "usdz"])
+def test_blender_render_matches_field(baked_sphere, tmp_path, ext):
     """The issue's quality bar: the baked OBJ rendered by Blender (Cycles, texture as
     emission, one ray per pixel centre) at a pose matches the field at the same
     surface points: PSNR >= 30 dB inside the object, silhouette where ray casting has it."""
@@ -73,7 +86,7 @@ def test_blender_render_matches_field(baked_sphere, tmp_path):
     np.savez(tmp_path / "pose.npz", T_m2c=T, cam_K=K, height=H, width=W)
     png = tmp_path / "render.png"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, "-m", "texpose.render.blender.emission_render", str(out / "obj_000003.obj"),
+    proc = subprocess.run([sys.executable, "-m", "texpose.render.blender.emission_render", str(out / f"obj_000003.{ext}"),
                            str(tmp_path / "pose.npz"), str(png)], capture_output=True, text=True, timeout=180, env=env,
                           cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]

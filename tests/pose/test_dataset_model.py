@@ -151,6 +151,9 @@ def test_train_pose_defaults_are_the_cpu_recipe(tmp_path):
                                                               "--no-patch-pnp", "--views", "sphere"]),
                             [1, 5], (550.0, 1250.0))
     assert (over.iterations, over.model.input_size, over.model.patch_pnp, over.views) == (50, 128, False, "sphere")
+    assert cfg.scenes.render.denoise == "none"  # the scene renders' quality: fast unless asked
+    clean = recipe_from_args(build_parser().parse_args(argv + ["--scene-quality", "clean"]), [1, 5], (550.0, 1250.0))
+    assert (clean.scenes.render.samples, clean.scenes.render.denoise, clean.scenes.render.coords) == (8, "oidn", False)
     gpu = pose_recipe("gpu")
     assert (gpu.model.input_size, gpu.model.output_size, gpu.device) == (256, 128, "cuda")
     assert isinstance(gpu, PoseTrainConfig)

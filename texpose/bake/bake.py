@@ -55,6 +55,9 @@ class RadianceQuery(Protocol):
 Coverage = Union[Callable[[np.ndarray, np.ndarray], np.ndarray], np.ndarray, Sequence[TrainingView]]
 
 
+EXPORT_FORMATS = ("obj", "glb", "ply", "usd", "vc_ply", "models_info")
+
+
 @dataclass
 class BakeConfig:
     """Options of :func:`bake_texture` / :func:`bake_field`.
@@ -69,7 +72,7 @@ class BakeConfig:
     the mean of their sub-texel points, and supersamples only the chart borders
     (about 3.7x fewer field queries at 2x; the default: a learned field's 1024^2 bake of the LM-O
     duck took 53 s 'full' vs 17 s 'edges' on one thread, atlases 59.9 dB apart).
-    formats: any of obj, glb, ply (BOP textured),
+    formats: any of obj, glb, ply (BOP textured), usd (.usda beside the PNG + packaged .usdz),
     vc_ply (vertex colours; written as obj_XXXXXX_vc.ply), models_info.
     """
 
@@ -84,8 +87,8 @@ class BakeConfig:
     merge_tol_mm: float = 1e-5
     sharp_angle_deg: float | None = 60.0
     unwrap: UnwrapConfig = field(default_factory=UnwrapConfig)
-    formats: tuple[str, ...] = ("obj", "glb", "ply", "vc_ply", "models_info")
-    glb_scale: float = 1.0
+    formats: tuple[str, ...] = EXPORT_FORMATS
+    glb_frame: str = "gltf"   # gltf: metres, +Y up (the spec); bop: mm, BOP axes
     progress: bool = True
 
 
@@ -270,16 +273,15 @@ def bake_texture(mesh: Mesh, query: RadianceQuery, cfg: BakeConfig | None = None
 
 
 def export_baked(baked: BakedTexture, out_dir: str | Path, obj_id: int,
-                 formats: Sequence[str] = ("obj", "glb", "ply", "vc_ply", "models_info"),
-                 glb_scale: float = 1.0) -> dict[str, list[Path]]:
-    """Write OUT/obj_{obj_id:06d}.{obj,mtl,png,glb,ply}, obj_XXXXXX_vc.ply and the
+                 formats: Sequence[str] = EXPORT_FORMATS, glb_frame: str = "gltf") -> dict[str, list[Path]]:
+    """Write OUT/obj_{obj_id:06d}.{obj,mtl,png,glb,ply,usda,usdz}, obj_XXXXXX_vc.ply and the
     models_info.json entry. Returns the paths by format."""
     out = Path(out_dir)
     stem = f"obj_{obj_id:06d}"
     png = f"{stem}.png"
     tm = baked.textured
     files: dict[str, list[Path]] = {}
-    unknown = set(formats) - {"obj", "glb", "ply", "vc_ply", "models_info"}
+    unknown = set(formats) - set(EXPORT_FORMATS)
     if unknown:
         raise ValueError(f"unknown export formats {sorted(unknown)}")
     if "obj" in formats:
@@ -288,8 +290,14 @@ def export_baked(baked: BakedTexture, out_dir: str | Path, obj_id: int,
         files["ply"] = [export_bop_ply(tm, out / f"{stem}.ply", png)]
         if "obj" not in formats:
             files["ply"].append(export_texture(tm, out / png))
+    if "usd" in formats:
+        from .usd import export_usd
+
+        if not {"obj", "ply"} & set(formats):  # they write the PNG the layer refers to
+            export_texture(tm, out / png)
+        files["usd"] = export_usd(tm, out / f"{stem}.usda", png, out / f"{stem}.usdz")
     if "glb" in formats:
-        files["glb"] = [export_glb(tm, out / f"{stem}.glb", glb_scale)]
+        files["glb"] = [export_glb(tm, out / f"{stem}.glb", glb_frame, extras={"obj_id": int(obj_id)})]
     if "vc_ply" in formats:
         cm = baked.clean.mesh
         # per cleaned vertex: mean of the atlas colours at its seam copies
@@ -311,7 +319,7 @@ def bake_field(mesh: Mesh, query: RadianceQuery, cfg: BakeConfig, out_dir: str |
     ``out_dir`` (see :func:`bake_texture` and :func:`export_baked`)."""
     baked = bake_texture(mesh, query, cfg, coverage=coverage, views=views)
     t0 = time.perf_counter()
-    files = export_baked(baked, out_dir, obj_id, cfg.formats, cfg.glb_scale)
+    files = export_baked(baked, out_dir, obj_id, cfg.formats, cfg.glb_frame)
     timings = dict(baked.timings, export=time.perf_counter() - t0)
     timings["total"] = float(sum(timings.values()))
     return BakeResult(baked, files, timings, baked.stats)

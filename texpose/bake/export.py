@@ -1,12 +1,13 @@
 """Textured-mesh export: OBJ + MTL + PNG, GLB (PBR), BOP PLY (``comment
 TextureFile`` + texture_u/v), vertex-coloured PLY, models_info.json entry.
 
-Coordinates are written unchanged (model frame, mm) in every format. UVs follow
-the OBJ/Blender/BOP convention (v = 0 at the bottom row of the PNG); glTF's
-flipped v is handled by trimesh's exporter. glTF is Y-up by specification while
-BOP models have no up axis: the GLB keeps the model frame as it is, so trimesh
-reads the same coordinates back and Blender's importer shows them rotated by its
-Y-up -> Z-up conversion (x, y, z) -> (x, -z, y). Every write is atomic.
+Coordinates are the model frame in mm in every format (OBJ, PLY: BOP's convention). The GLB follows
+glTF's: metres and +Y up, by a node matrix (``T_GLTF_FROM_BOP``, texpose.geometry.conventions) over the
+unchanged mm vertices, recorded with the source frame and unit in the asset's ``extras.texpose``;
+:func:`texpose.geometry.mesh.load_mesh` undoes exactly that node, so a GLB of ours reads back in BOP mm.
+``frame="bop"`` writes the identity node instead (mm, BOP axes) for pipelines that want them. UVs follow
+the OBJ/Blender/BOP convention (v = 0 at the bottom row of the PNG); glTF's flipped v is handled by
+trimesh's exporter. Every write is atomic.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..data.bop import ModelInfo, model_info_record, read_models_info
 from ..data.io import write_bytes, write_image, write_json, write_text
+from ..geometry.conventions import T_GLTF_FROM_BOP
 from ..geometry.mesh import Mesh, model_diameter, sample_texture
 
 
@@ -79,19 +81,34 @@ def _face_text(f1: np.ndarray) -> str:
     return buf.getvalue()
 
 
-def export_glb(tm: TexturedMesh, path: str | Path, scale: float = 1.0) -> Path:
-    """Binary glTF with a PBR material (baseColorTexture, roughness 1, metallic 0).
-    ``scale`` multiplies the coordinates (1: mm as everywhere else; 0.001: metres
-    as glTF viewers expect)."""
+GLB_FRAMES = ("gltf", "bop")
+
+
+def export_glb(tm: TexturedMesh, path: str | Path, frame: str = "gltf", extras: dict | None = None) -> Path:
+    """Binary glTF with a PBR material (baseColorTexture, roughness 1, metallic 0). ``frame`` "gltf":
+    metres, +Y up (the node matrix ``T_GLTF_FROM_BOP``); "bop": mm in the BOP model frame. ``extras``
+    join the asset's ``extras.texpose`` record (e.g. the obj_id)."""
     import trimesh
+    from trimesh.exchange.gltf import export_glb as _export
+
     from PIL import Image
 
+    if frame not in GLB_FRAMES:
+        raise ValueError(f"glb frame {frame!r} not in {GLB_FRAMES}")
+    node = T_GLTF_FROM_BOP if frame == "gltf" else np.eye(4)
     mat = trimesh.visual.material.PBRMaterial(name="baked", baseColorTexture=Image.fromarray(tm.texture[..., :3]),
                                               metallicFactor=0.0, roughnessFactor=1.0, doubleSided=False)
-    mesh = trimesh.Trimesh(np.asarray(tm.vertices) * scale, tm.faces, vertex_normals=tm.normals,
+    mesh = trimesh.Trimesh(np.asarray(tm.vertices), tm.faces, vertex_normals=tm.normals,
                            visual=trimesh.visual.TextureVisuals(uv=tm.uv, material=mat), process=False)
-    data = mesh.export(file_type="glb")
-    write_bytes(path, data)
+    scene = trimesh.Scene()
+    scene.add_geometry(mesh, node_name="model", geom_name="model", transform=node)
+    record = {"frame": frame, "source": "BOP model frame", "source_unit": "mm",
+              "node_from_source": node.tolist(), **(extras or {})}
+
+    def post(tree: dict) -> None:
+        tree.setdefault("asset", {}).setdefault("extras", {})["texpose"] = record
+
+    write_bytes(path, _export(scene, include_normals=True, tree_postprocessor=post))
     return Path(path)
 
 

@@ -10,6 +10,11 @@
 - Blender / OpenGL camera: x right, y up, z backward. ``T_cv2gl`` flips y and z.
   Blender's pixel i spans [i, i + 1] with y up; OpenCV's pixel i is centred at i
   with y down (see :func:`blender_camera_from_K`).
+- Exported models: BOP's model frame in mm, +z up (the LM/BOP objects stand on their +z; the renders'
+  "upper" views look down it). glTF is metres with +Y up: ``T_GLTF_FROM_BOP`` is the node matrix of our
+  GLBs ((x, y, z) mm -> (x, z, -y) / 1000 m), and Blender's glTF importer, turning +Y up into its +Z
+  up, shows the BOP coordinates / 1000. USD states its units and axis instead (metersPerUnit 0.001,
+  upAxis Z) and keeps the coordinates.
 """
 from __future__ import annotations
 
@@ -21,6 +26,12 @@ MM_PER_M = 1000.0
 
 #: OpenCV camera frame -> OpenGL/Blender camera frame (and back: it is its own inverse).
 T_CV2GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+#: BOP model frame (mm, +z up) -> glTF scene (m, +Y up): a rotation by -90 deg about x, then mm -> m.
+T_GLTF_FROM_BOP = np.array([[1.0, 0.0, 0.0, 0.0],
+                            [0.0, 0.0, 1.0, 0.0],
+                            [0.0, -1.0, 0.0, 0.0],
+                            [0.0, 0.0, 0.0, MM_PER_M]]) / MM_PER_M
 
 
 def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:

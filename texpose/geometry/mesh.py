@@ -164,6 +164,10 @@ def load_mesh(path: str | Path, units: str = "mm", max_extent_m_guess: float = 5
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshError(f"{path}: no triangles in the file")
     tm = loaded
+    rec = gltf_texpose_record(path)
+    glb_normals = None
+    if rec is not None:  # our GLB: its vertices are BOP mm under a node (glTF's metres, +Y up): undo the node
+        tm, glb_normals = _texpose_glb_geometry(path, rec)
     V = np.asarray(tm.vertices, dtype=np.float64)
     F = np.asarray(tm.faces, dtype=np.int64)
     if not np.isfinite(V).all():
@@ -203,11 +207,57 @@ def load_mesh(path: str | Path, units: str = "mm", max_extent_m_guess: float = 5
         vcol /= np.maximum(cnt, 1)[:, None]
     tmp = trimesh.Trimesh(V, F, process=False)
     normals = np.asarray(tmp.vertex_normals, dtype=np.float64)
-    file_normals = _file_vertex_normals(tm)
+    file_normals = _file_vertex_normals(tm) if glb_normals is None else glb_normals
     if file_normals is not None:
         n = np.linalg.norm(file_normals, axis=1, keepdims=True)
         normals = np.where(n > 1e-9, file_normals / np.maximum(n, 1e-12), normals)
     return Mesh(V, F, normals, vcol, uv, tex, path)
+
+
+def _texpose_glb_geometry(path: Path, rec: dict) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """The one mesh of a texpose GLB in the BOP frame (mm) with the file's normals: the scene graph's
+    transform of the mesh, undone by the recorded node (the identity unless another tool moved it)."""
+    node = np.asarray(rec.get("node_from_source"), dtype=np.float64)
+    if node.shape != (4, 4) or abs(np.linalg.det(node[:3, :3])) < 1e-15:
+        raise MeshError(f"{path}: asset.extras.texpose.node_from_source is not an invertible 4x4 matrix")
+    scene = trimesh.load(path, process=False)
+    nodes = list(scene.graph.nodes_geometry) if isinstance(scene, trimesh.Scene) else []
+    if len(nodes) != 1:
+        raise MeshError(f"{path}: a texpose GLB holds one mesh, this one {len(nodes)}")
+    T_world, gname = scene.graph[nodes[0]]
+    tm = scene.geometry[gname]
+    normals = np.asarray(tm.vertex_normals, dtype=np.float64)  # the file's, when it has them (copy() drops them)
+    M = np.linalg.inv(node) @ np.asarray(T_world, dtype=np.float64)
+    if not np.allclose(M, np.eye(4), atol=1e-12):
+        tm.apply_transform(M)
+        normals = np.asarray(tm.vertex_normals, dtype=np.float64)
+    return tm, normals
+
+
+def gltf_texpose_record(path: str | Path) -> dict | None:
+    """``asset.extras.texpose`` of a GLB / glTF written by texpose (its frame, units and node matrix), else
+    None. The JSON chunk of a GLB: 12-byte header, then chunk length, type ``JSON``, the text."""
+    import json
+    import struct
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".glb", ".gltf"):
+        return None
+    try:
+        if suffix == ".gltf":
+            tree = json.loads(path.read_text())
+        else:
+            with open(path, "rb") as f:
+                magic, _, _ = struct.unpack("<4sII", f.read(12))
+                n, kind = struct.unpack("<I4s", f.read(8))
+                if magic != b"glTF" or kind != b"JSON":
+                    raise MeshError(f"{path}: not a binary glTF (magic {magic!r}, first chunk {kind!r})")
+                tree = json.loads(f.read(n))
+    except (OSError, ValueError, struct.error) as e:
+        raise MeshError(f"{path}: cannot read the glTF header ({type(e).__name__}: {e})") from e
+    rec = (tree.get("asset") or {}).get("extras", {})
+    return rec.get("texpose") if isinstance(rec, dict) and isinstance(rec.get("texpose"), dict) else None
 
 
 def _file_vertex_normals(tm: trimesh.Trimesh) -> np.ndarray | None:

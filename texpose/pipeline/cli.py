@@ -8,6 +8,7 @@ from dataclasses import replace
 
 from ..config import ConfigError, default_of, merge, parse_overrides
 from ..data.io import parse_id_list
+from ..bake.export import GLB_FRAMES
 from .config import BOXES, SCHEMES, PredictConfig
 
 SET_HELP = ("a config key, dotted for a stage's (e.g. --set render.samples=64 --set pose.minutes=30; values are "
@@ -143,6 +144,9 @@ def add_bake_arguments(ap: argparse.ArgumentParser) -> None:
     d.add_argument("--field", help="a trained texture checkpoint (texture.pt) to bake instead of training")
     d.add_argument("--resolution", type=int, help="atlas side in texels. Default: from the training images' "
                                                  "pixel footprint (demo: 512)")
+    d.add_argument("--glb-frame", choices=GLB_FRAMES, default="gltf",
+                   help="the GLB's frame: gltf (metres, +Y up, as glTF viewers and Blender expect) or bop (mm, "
+                        "the BOP model frame)")
     d.add_argument("--view-dirs", choices=("normal", "views"), default=default_of(LearnBakeConfig, "view_dirs"),
                    help="view direction of the field queries: along the normal, or averaged over the "
                         "training views that saw the point")
@@ -174,6 +178,7 @@ def learn_bake_config(a: argparse.Namespace, base):
     from ..texture.cli import apply_texture_arguments
 
     bake = replace(base.bake, resolution=a.resolution) if a.resolution else base.bake
+    bake = replace(bake, glb_frame=getattr(a, "glb_frame", bake.glb_frame))
     return replace(base, texture=apply_texture_arguments(a, base.texture), bake=bake, view_dirs=a.view_dirs, radiance=a.radiance, device=a.device,
                    seed=a.seed, resume=not a.no_resume)
 

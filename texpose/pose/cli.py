@@ -6,6 +6,7 @@ import argparse
 from ..config import default_of
 from ..data.bop import BopDataset
 from ..data.io import DataError, parse_id_list
+from ..render.spec import QUALITY_PRESETS, quality_settings
 from .config import BACKBONES, PRESETS, PoseTrainConfig, fine_tune_config, pose_recipe
 
 
@@ -35,6 +36,8 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                         "light; cached by their settings and reused by every run); default the preset's")
     t.add_argument("--scene-recipe", help="scene recipe of those (default the preset's)")
     t.add_argument("--objects-per-frame", type=int, help="objects per scene frame (default the preset's)")
+    t.add_argument("--scene-quality", choices=tuple(QUALITY_PRESETS), default=None,
+                   help="render quality of the scene renders (texpose render --quality; default fast)")
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders shared by runs "
                    "(default OUT/scene_renders)")
     t.add_argument("--depth-mm", default=",".join(f"{x:g}" for x in default_of(PoseTrainConfig, "depth_mm")),
@@ -130,6 +133,8 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
     scenes = replace(cfg.scenes, cache_dir=args.scene_cache, backgrounds=args.backgrounds,
                      **{k: v for k, v in (("frames", args.scene_frames), ("recipe", args.scene_recipe),
                                           ("objects_per_frame", args.objects_per_frame)) if v is not None})
+    if args.scene_quality:
+        scenes = replace(scenes, render=replace(scenes.render, **quality_settings(args.scene_quality, "--scene-quality")))
     return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(cfg.augment, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,

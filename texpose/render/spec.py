@@ -15,7 +15,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -202,6 +202,10 @@ class RenderSettings:
     depth_scale: mm per unit of the uint16 depth PNG;
     depth_exr: also write float depth (mm) EXR; coords: write xyz/NOCS/normal EXR.
     """
+
+    # fields added after renders were cached, at the values that render as before (runinfo.config_key)
+    KEY_SINCE: ClassVar[dict[str, Any]] = {"denoise_quality": "fast", "clamp_indirect": 10.0, "filter_glossy": 1.0,
+                                           "light_tree": False}
 
     samples: int = 8
     adaptive_threshold: float = 0.05

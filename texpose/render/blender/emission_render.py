@@ -1,8 +1,10 @@
-"""Render a baked OBJ with Blender (Cycles, CPU, 1 thread) at an OpenCV pose, its
+"""Render a baked OBJ, GLB or USD with Blender (Cycles, CPU, 1 thread) at an OpenCV pose, its
 texture as pure emission (no lighting), so the image holds the texture colour seen
 through each pixel centre. Runs as a child process (bpy state stays out of pytest).
 
-Usage: python -m texpose.render.blender.emission_render FILE.obj POSE.npz OUT.png
+Usage: python -m texpose.render.blender.emission_render FILE.{obj,glb,usda,usdz} POSE.npz OUT.png
+A GLB or USD imports in metres (glTF's unit; the USD stage's metersPerUnit): its root objects are scaled
+by 1000 back to the mm of the pose, so a wrong unit or axis of an export shows as a wrong silhouette.
 POSE holds T_m2c (4, 4) mm, cam_K (3, 3), height, width.
 """
 import sys
@@ -19,7 +21,17 @@ def main(obj: str, pose: str, out: str) -> None:
     d = np.load(pose)
     H, W = int(d["height"]), int(d["width"])
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.wm.obj_import(filepath=obj, forward_axis="Y", up_axis="Z")
+    suffix = obj.rsplit(".", 1)[-1].lower()
+    if suffix == "obj":
+        bpy.ops.wm.obj_import(filepath=obj, forward_axis="Y", up_axis="Z")
+    else:
+        if suffix == "glb":
+            bpy.ops.import_scene.gltf(filepath=obj)
+        else:
+            bpy.ops.wm.usd_import(filepath=obj)
+        for root in [o for o in bpy.context.scene.objects if o.parent is None]:
+            root.matrix_world = mathutils.Matrix.Scale(1000.0, 4) @ root.matrix_world
+        bpy.context.view_layer.update()
     ob = [o for o in bpy.context.scene.objects if o.type == "MESH"][0]
     mat = ob.data.materials[0]
     nodes, links = mat.node_tree.nodes, mat.node_tree.links

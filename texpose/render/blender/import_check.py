@@ -1,7 +1,7 @@
 """Import a baked OBJ or GLB with bpy and dump what Blender sees (run as a child
 process so bpy's global state stays out of pytest).
 
-Usage: python -m texpose.render.blender.import_check obj|glb FILE OUT.npz
+Usage: python -m texpose.render.blender.import_check obj|glb|usd FILE OUT.npz
 OUT holds loop_xyz (L, 3) world coordinates of each face corner, loop_uv (L, 2),
 image (H, W, 4) float pixels as Blender stores them (row 0 at the bottom),
 image_name, and the material's roughness / metallic.
@@ -17,12 +17,15 @@ def main(kind: str, path: str, out: str) -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     if kind == "obj":
         bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z")
+    elif kind == "usd":  # .usda / .usdz; the importer applies the stage's metersPerUnit and upAxis
+        bpy.ops.wm.usd_import(filepath=path)
     else:
         bpy.ops.import_scene.gltf(filepath=path)
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     assert len(meshes) == 1, f"expected one mesh object, got {[o.name for o in meshes]}"
     ob = meshes[0]
     me = ob.data
+    bpy.context.view_layer.update()  # world matrices of imported hierarchies (USD: Xform over Mesh)
     M = np.array(ob.matrix_world)
     co = np.zeros(len(me.vertices) * 3)
     me.vertices.foreach_get("co", co)
