@@ -35,6 +35,9 @@ def test_demo_pipeline_tiny(tmp_path):
               "baked/obj_000001.ply", "baked/obj_000001_vc.ply", "baked/models_info.json", "baked/report.json",
               "baked/obj_000001.usda", "baked/obj_000001.usdz"):
         assert (out / f).is_file(), f
+    doc = (out / "report.html").read_text()  # one page: the scores, the figures, the model in 3D
+    assert "held-out views, PSNR inside the object (dB)" in doc and 'src="side_by_side.png"' in doc
+    assert '<model-viewer src="baked/obj_000001.glb"' in doc and (out / "report_assets" / "model-viewer.min.js").is_file()
     assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                                    "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
     assert all(np.isfinite(v) for v in rep["psnr_db"].values())
@@ -136,3 +139,4 @@ def test_dataset_mode_lmo_tiny(lmo_root, lmo_scene, tmp_path):
     for ext in ("obj", "mtl", "png", "glb", "ply", "usda", "usdz"):
         assert (out / f"obj_000009.{ext}").is_file()
     assert (out / "preview_real_cad_field_baked.png").is_file()
+    assert '<model-viewer src="obj_000009.glb"' in (out / "report.html").read_text()

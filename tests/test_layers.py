@@ -11,7 +11,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "texpose"
 # data flows up this list (DESIGN.md): a module may import its own package and lower layers only
-LAYERS = [("geometry",), ("data",), ("runinfo", "config"), ("render", "eval"), ("texture", "pose"), ("bake",),
+LAYERS = [("geometry",), ("data",), ("runinfo", "config"), ("render", "eval", "report"), ("texture", "pose"), ("bake",),
           ("pipeline",), ("cli",)]
 RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}
 

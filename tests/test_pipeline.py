@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import importlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -300,6 +301,12 @@ def _check_outputs(out: Path, n_test_instances: int):
         cal["selfsup"]["mean"]["add_s_recall"] - m["syn"]["mean"]["add_s_recall"])
     assert (out / "recall_add_s.png").stat().st_size > 1000
     assert (out / "overlays" / "grid_before_after.png").is_file()
+    # report.html: the metric table, the figures and the last loop's textured model, inside OUT
+    doc = (out / "report.html").read_text()
+    assert "<th>before</th><th>after</th><th>gain</th>" in doc and 'src="recall_add_s.png"' in doc
+    if m["scheme"] != "pseudo":
+        glb = re.search(r'<model-viewer src="(report_models/obj_\d{6}\.glb)"', doc).group(1)
+        assert (out / glb).is_file()
     t = json.loads((out / "timings.json").read_text())
     assert all(v["wall_s"] >= 0 for v in t.values())
     return m, t

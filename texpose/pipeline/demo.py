@@ -32,6 +32,7 @@ from ..geometry.rotations import perturb_pose
 from ..runinfo import to_jsonable, write_run_info
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .learn_bake import BakeInputs, LearnBakeConfig, render_textured, run_learn_bake
+from .pages import demo_page
 
 log = logging.getLogger(__name__)
 
@@ -160,4 +161,5 @@ def run_demo(cfg: DemoConfig) -> dict:
         "config": to_jsonable(cfg),
     }
     write_json(out / "report.json", report)
+    demo_page(out, report)
     return report

@@ -27,6 +27,7 @@ from ..geometry.mesh import Mesh, load_mesh
 from ..geometry.raycast import MeshRaycaster
 from ..runinfo import to_jsonable, write_run_info
 from ..texture.config import LearnConfig
+from .pages import bake_page
 
 log = logging.getLogger(__name__)
 
@@ -231,4 +232,5 @@ def run_learn_bake(inp: BakeInputs, cfg: LearnBakeConfig) -> LearnBakeResult:
         "total_seconds": time.perf_counter() - t_start, "config": to_jsonable({"inputs": inp, "config": cfg}),
     }
     write_json(out / "report.json", report)
+    bake_page(out, report)
     return LearnBakeResult(res, report, field, ds)

@@ -86,6 +86,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                 tex[oid] = S.texture(run, L, oid, lab)                # (3)
                 renders[oid] = S.textured_renders(run, L, oid, tex[oid], lab)  # (4)
             rec["texture"] = {str(o): t.result.get("psnr_train_views_db") for o, t in tex.items()}
+            rec["texture_models"] = {str(o): t.result["model"] for o, t in tex.items()}
             model = S.finetune_on_renders(run, L, model, pre, renders, cad)   # (5)
         loops.append(rec)
         models.append(model)

@@ -10,6 +10,7 @@ import numpy as np
 from ..data.io import write_image, write_json
 from ..data.results import read_results
 from .config import SelfSupConfig
+from .pages import selfsup_page
 from ..runinfo import config_key
 from .stages import Done, Run
 
@@ -38,7 +39,10 @@ def report(run: Run, ev0: Done, ev1: Done, loop_evs: list[Done], extra: dict) ->
                 shutil.copyfile(d / f, out / f)
         if (d / "overlays").is_dir():
             shutil.copytree(d / "overlays", out / "overlays", dirs_exist_ok=True)
-        return {"metrics": str(out / "metrics.json"), "mean_gain": metrics["gain"]["mean"]}
+        models = (extra.get("loops_detail") or [{}])[-1].get("texture_models", {})
+        selfsup_page(out, metrics, models)
+        return {"metrics": str(out / "metrics.json"), "mean_gain": metrics["gain"]["mean"],
+                "html": str(out / "report.html")}
     return run.stage("report", key, fn)
 
 
