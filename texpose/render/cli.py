@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ..data.bop import read_camera, read_scene_gt
 from ..data.io import DataError, parse_id_list
+from .runner import EXECUTORS
 from .spec import (DENOISERS, QUALITY_PRESETS, CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec,
                    RenderSettings, load_job, quality_settings)
 
@@ -42,6 +43,13 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--device", choices=("cpu", "cuda", "optix"), default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--split", default=None, help="split folder name (default train_pbr; re-render: test)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="local: shards as processes here; ray: shards as Ray tasks (a local instance, or "
+                        "--ray-address), the same output")
+    p.add_argument("--ray-address", default=None, help="a running Ray cluster (ray start --head) to render on")
+    p.add_argument("--shared-fs", action="store_true",
+                   help="ray: the workers see OUT and the inputs at the same paths and write in place "
+                        "(default: inputs and frames travel through Ray)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--contact-sheet", action="store_true", help="also write OUT/contact_sheet.png")
     p.set_defaults(func=run_render)
@@ -112,7 +120,8 @@ def run_render(args: argparse.Namespace) -> int:
 
     job = job_from_args(args)
     try:
-        out = run_job(job, threads=args.threads, progress=not args.no_progress)
+        out = run_job(job, threads=args.threads, progress=not args.no_progress, executor=args.executor,
+                      ray_address=args.ray_address, shared_fs=args.shared_fs)
     except RenderError as e:
         print(f"texpose render: error: {e}", file=sys.stderr)
         return 1

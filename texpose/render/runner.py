@@ -69,15 +69,28 @@ def prepare(job: JobSpec) -> Path:
     return job_path
 
 
+EXECUTORS = ("local", "ray")
+
+
 def run_job(job: JobSpec, workers: int | None = None, threads: int | None = None,
-            progress: bool = True, python: str | None = None, num_frames: int | None = None) -> Path:
+            progress: bool = True, python: str | None = None, num_frames: int | None = None,
+            executor: str = "local", ray_address: str | None = None, shared_fs: bool = False) -> Path:
     """Render all shards of ``job``; returns the output folder.
 
     workers: shards rendered at once (default job.workers); threads: Blender
     threads per shard (default: cores / workers). num_frames: total frames (for
-    the progress bar; computed by the planner when None).
+    the progress bar; computed by the planner when None). executor ``ray``: the shards
+    as Ray tasks (:mod:`texpose.render.ray_executor`; ``ray_address`` a running cluster,
+    ``shared_fs`` workers write in place), the same output.
     """
     from tqdm import tqdm
+
+    if executor not in EXECUTORS:
+        raise RenderError(f"executor {executor!r} not in {EXECUTORS}")
+    if executor == "ray":
+        from .ray_executor import run_job_ray
+
+        return run_job_ray(job, ray_address, shared_fs, threads, progress, python=python)
 
     job_path = prepare(job)
     out = Path(job.out_path)
