@@ -50,7 +50,7 @@ def key_hash(key: Any) -> str:
 
 
 #: config fields that change how fast a stage runs, not what it writes: left out of stage keys
-EXECUTION_ONLY = frozenset({"threads", "progress", "workers"})
+EXECUTION_ONLY = frozenset({"threads", "progress", "workers", "executor", "ray_address", "shared_fs"})
 
 
 def config_key(cfg: Any) -> Any:

@@ -14,6 +14,7 @@ training run with the same settings reuses the same renders, and an interrupted 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 from pathlib import Path
 
 from ..data.bop import BopDataset
@@ -40,6 +41,10 @@ class SceneRenderConfig:
     max_truncation: float = 0.1          # share of the first object's box that may leave the frame
     render: RenderSettings = field(default_factory=lambda: RenderSettings(samples=8, coords=False))
     cache_dir: str | None = None         # where renders are kept by their hash; None: OUT/scene_renders
+    shards: int = 1                      # BOP chunks, rendered in parallel by the ray executor
+    executor: str = "local"              # local | ray (texpose render --executor; the same renders)
+    ray_address: str | None = None       # a running Ray cluster; None: a local instance
+    KEY_SINCE: ClassVar[dict] = {"shards": 1}  # added later; at 1 the keys of earlier runs stay
 
 
 def scene_render_job(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfig,
@@ -54,7 +59,7 @@ def scene_render_job(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderCo
                         scatter_mm=cfg.scatter_mm)
     return JobSpec(objects=[ObjectSpec(path=str(Path(dataset.model_path(o)).resolve()), obj_id=o, material=MaterialSpec(kind="mesh"))
                             for o in obj_ids],
-                   out_dir=str(out_dir), num_frames=cfg.frames, seed=seed, split="train_pbr",
+                   out_dir=str(out_dir), num_frames=cfg.frames, seed=seed, split="train_pbr", shards=cfg.shards,
                    pose=PoseSource(kind="random", random=views),
                    camera=CameraSpec(cam_K=cam.K.reshape(-1).tolist(), width=cam.width, height=cam.height),
                    crop=CropSpec(enabled=False),
@@ -88,7 +93,8 @@ def render_scenes(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfi
     root = Path(cfg.cache_dir) if cfg.cache_dir else Path(out_dir) / "scene_renders"
     job = scene_render_job(dataset, scene_objects(dataset, obj_ids, cfg), cfg, depth_mm, seed, "")
     d = root / f"scenes_{key_hash(config_key(job))}"
-    run_job(replace(job, out_dir=str(d)), workers=1, threads=threads, progress=progress)
+    run_job(replace(job, out_dir=str(d)), workers=1 if cfg.executor == "local" else cfg.shards, threads=threads,
+            progress=progress, executor=cfg.executor, ray_address=cfg.ray_address)
     return d
 
 

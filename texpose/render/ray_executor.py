@@ -94,7 +94,8 @@ def _localise(job_dict: dict, files: dict[str, bytes], root: Path) -> dict:
         q.parent.mkdir(parents=True, exist_ok=True)
         q.write_bytes(data)
     d = dict(job_dict)
-    loc = lambda p: str(root / "inputs" / str(Path(p)).lstrip("/")) if p else p  # noqa: E731
+    # the same resolved paths as input_files() shipped (a job's "../models/x.ply", symlinks)
+    loc = lambda p: str(root / "inputs" / str(Path(p).resolve()).lstrip("/")) if p else p  # noqa: E731
     base = Path(d["base_dir"])
     absolute = lambda p: str(p if Path(p).is_absolute() else base / p) if p else p  # noqa: E731
     d["objects"] = [{**o, "path": loc(absolute(o["path"]))} for o in d["objects"]]

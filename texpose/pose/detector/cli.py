@@ -29,6 +29,11 @@ def add_detector_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--distractors", default=f"{sc.distractors[0]},{sc.distractors[1]}", metavar="MIN,MAX",
                    help="object-sized random primitives per scene frame beside / behind the objects")
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders (default OUT/scene_renders)")
+    t.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="the scene renders' executor (texpose render --executor); the same renders")
+    t.add_argument("--ray-address", default=None, help="a running Ray cluster for the scene renders")
+    t.add_argument("--scene-shards", type=int, default=1,
+                   help="BOP chunks of the scene renders (Ray renders them in parallel; part of their cache key)")
     t.add_argument("--scene-quality", choices=tuple(QUALITY_PRESETS), default=None,
                    help="render quality of the scene renders (texpose render --quality; default fast)")
     t.add_argument("--backgrounds", help="photo folder of the images / room recipes")
@@ -92,6 +97,7 @@ def run_train_detector(args) -> int:
                      distractors=_range(args.distractors, "--distractors"))
     if args.scene_quality:
         scenes = replace(scenes, render=replace(scenes.render, **quality_settings(args.scene_quality, "--scene-quality")))
+    scenes = replace(scenes, executor=args.executor, ray_address=args.ray_address, shards=args.scene_shards)
     try:
         w, h = (int(v) for v in args.input_size.lower().split("x"))
         model = replace(base.model, input_width=w, input_height=h)
