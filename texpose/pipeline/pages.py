@@ -12,7 +12,7 @@ CAPTIONS = {
     "preview_real_cad_field_baked.png": "training views: photo | CAD colours | texture field | baked atlas",
     "recall_add_s.png": "ADD(-S) recall over the threshold, before and after self-supervision",
     "overlays/grid_before_after.png": "test images: GT (green), synthetic-only (red), self-supervised (blue)",
-    "texture_losses.png": "texture learning losses", "pretrain_losses.png": "geometry pretraining losses",
+    "field/texture_losses.png": "texture learning losses", "field/pretrain_losses.png": "geometry pretraining losses",
 }
 METRIC_NAMES = {"add_s_recall": "ADD(-S)", "proj2d_recall": "proj-2D", "cm5deg5_recall": "5cm5deg",
                 "auc_add_s": "AUC ADD(-S)", "ar": "BOP AR"}
@@ -22,7 +22,12 @@ def _figures(out: Path) -> list[tuple[str, str]]:
     """Every known figure present in ``out`` (and its baked/ folder), then the other PNGs of ``out``."""
     figs = [(pre + rel, cap) for rel, cap in CAPTIONS.items() for pre in ("", "baked/") if (out / pre / rel).is_file()]
     known = {r for r, _ in figs}
-    return figs + [(p.name, p.stem.replace("_", " ")) for p in sorted(out.glob("*.png")) if p.name not in known]
+    for pre in ("", "baked/"):
+        for p in sorted((out / pre).glob("*.png")):
+            if pre + p.name not in known:
+                cap = "the baked texture atlas" if p.stem.startswith("obj_") else p.stem.replace("_", " ")
+                figs.append((pre + p.name, cap))
+    return figs
 
 
 def _configs(out: Path) -> list[str]:
