@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import importlib
+import importlib.util
 import json
 import re
 from pathlib import Path
@@ -425,6 +426,32 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
                                               "000000").resolve(),
                                              (out / "cad_render" / "obj_000009" / "bop" / "train_pbr" /
                                               "000000").resolve()]
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_selfsup_objects_as_ray_tasks_write_what_one_run_per_object_writes(texpose_run, tmp_path, monkeypatch):
+    """texpose selfsup --executor ray: a Ray task per object (a local 127.0.0.1 instance); each object's
+    folder holds what a run of that object alone writes (the module's run of the duck)."""
+    if importlib.util.find_spec("ray") is None:
+        pytest.skip("Ray is installed by make test")
+    from texpose.pipeline.scale import run_per_object_ray
+
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    cfg = config_from_dict({**_base(tmp_path, obj_ids=[9, 5]), **TINY})
+    res = run_per_object_ray(cfg)
+    assert sorted(res) == [5, 9]
+    _, alone, _ = texpose_run
+    both = tmp_path / "out" / "obj_000009"
+    m_alone, m_both = (json.loads((d / "metrics.json").read_text()) for d in (alone, both))
+    for k in ("syn", "selfsup"):
+        assert m_both[k]["per_object"] == m_alone[k]["per_object"], k
+    for tag in ("syn", "selfsup"):
+        a, b = (read_results(d / f"results_{tag}.csv") for d in (alone, both))
+        assert [(e.im_id, e.obj_id) for e in a] == [(e.im_id, e.obj_id) for e in b]
+        np.testing.assert_array_equal([e.T_m2c for e in a], [e.T_m2c for e in b])
+    assert (tmp_path / "out" / "obj_000005" / "report.html").is_file()
+    assert json.loads((tmp_path / "out" / "objects.json").read_text())["executor"] == "ray"
 
 
 @pytest.mark.slow

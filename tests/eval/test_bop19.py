@@ -3,13 +3,11 @@ translations, missing and extra estimates, greedy matching, and VSD on a Blender
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 
-from texpose.data.bop import BopDataset
 from texpose.data.results import PoseEstimate, check_bop19_results, write_results
 from texpose.eval.bop19 import (Bop19Config, distance_image, evaluate_bop19, greedy_matches, vsd_errors)
 from texpose.eval.evaluate import EvalConfig, evaluate, load_eval_points

@@ -81,3 +81,58 @@ def test_without_ray_the_install_hint(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(RenderError, match=r"pip install 'texpose\[ray\]'"):
         ray_executor.import_ray()
+
+
+def test_ray_resumes_a_killed_run_and_writes_in_place_with_shared_fs(tiny_job, lmo_root, local_ray, monkeypatch):
+    """Frames left by a run that died (here: the local executor, Blender aborting at frame 3) are kept and
+    not rendered again; --shared-fs: the tasks write in place; both end as the uninterrupted job."""
+    want = _files(run_job(_job(tiny_job, lmo_root, "full"), progress=False))
+    monkeypatch.setenv("TEXPOSE_RENDER_CRASH_AT", "3")
+    job = _job(tiny_job, lmo_root, "resumed")
+    with pytest.raises(RenderError):
+        run_job(job, progress=False)
+    monkeypatch.delenv("TEXPOSE_RENDER_CRASH_AT")
+    done_before = len(list((job.out_path / "train_pbr").glob("*/.done/*.json")))
+    assert 0 < done_before < 6
+    out = run_job(job, progress=False, executor="ray")
+    assert _files(out) == want
+    info = __import__("json").loads((out / "run_info_render.json").read_text())
+    assert sum(info["frames_per_node"].values()) == 6 - done_before
+    out = run_job(_job(tiny_job, lmo_root, "shared"), progress=False, executor="ray", shared_fs=True)
+    assert _files(out) == want
+
+
+def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_root, tmp_path):
+    """SIGINT to a `texpose render --executor ray` driver (its own local instance): the tasks stop their
+    Blender workers, every frame file left has its done marker, and a rerun completes the job."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=6, shards=3,
+                 workers=2, name="interrupted", crop={"enabled": True, "size": 40}, recipe={"name": "hdri"},
+                 render={"samples": 1, "threads": 1})
+    job_file = tmp_path / "job.json"
+    job_file.write_text(json.dumps(d))
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
+    p = subprocess.Popen([sys.executable, "-m", "texpose.cli", "render", str(job_file), "--executor", "ray",
+                          "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    out = Path(d["out_dir"])
+    t0 = time.time()
+    while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 240 and p.poll() is None:
+        time.sleep(0.1)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=120)
+    assert p.returncode != 0
+    for chunk in (out / "train_pbr").iterdir():
+        done = {m.stem for m in (chunk / ".done").glob("*.json")}
+        for sub in ("rgb", "depth", "mask", "mask_visib", "coords"):
+            for f in (chunk / sub).glob("*") if (chunk / sub).is_dir() else []:
+                assert f.name.split(".")[0].split("_")[0] in done, f
+    time.sleep(2)
+    left = subprocess.run(["pgrep", "-f", "texpose_ray_shard"], capture_output=True, text=True).stdout.split()
+    assert not left, "Blender workers left running"
+    run_job(job_from_dict(d).validate(), progress=False)  # resumes to the whole job
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 6

@@ -51,6 +51,10 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--threads", type=int, default=1, help="CPU threads per process (default 1)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
+    s.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="ray: one Ray task per object, each object's loop alone in OUT/obj_NNNNNN/ (needs the "
+                        "dataset and OUT at the same paths on every node)")
+    s.add_argument("--ray-address", default=None, help="a running Ray cluster (default: a local instance)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=run_selfsup_cli)
 
@@ -92,7 +96,15 @@ def run_selfsup_cli(args) -> int:
         clash += [f"predict.{k}" for k in sorted(set(extra["predict"]) & set(d["predict"]))]
     if clash:
         raise ConfigError(f"--set {clash}: use the dedicated flags for these")
-    _report(run_selfsup(config_from_dict(merge(d, extra), where="texpose selfsup")))
+    cfg = config_from_dict(merge(d, extra), where="texpose selfsup")
+    if args.executor == "ray":
+        from .scale import run_per_object_ray
+
+        for oid, summary in run_per_object_ray(cfg, args.ray_address).items():
+            print(f"object {oid} ({cfg.out}/obj_{oid:06d}):")
+            _report(summary)
+        return 0
+    _report(run_selfsup(cfg))
     return 0
 
 

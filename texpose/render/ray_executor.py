@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..data.io import read_json, write_bytes, write_text
 from ..runinfo import write_run_info
-from .runner import RenderError, _last_frame, _tail, prepare
+from .jobfiles import RenderError, _last_frame, _tail, prepare
 from .shards import chunk_dir, shard_frames
 from .spec import JobSpec, job_from_dict
 
@@ -156,24 +156,13 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
             p = subprocess.Popen([python or sys.executable, "-m", "texpose.render.blender.worker", str(job_path),
                                   str(shard), "--threads", str(threads)], stdout=fh, stderr=subprocess.STDOUT,
                                  env=env, cwd=str(Path(__file__).resolve().parents[2]))
-            sent, n = set(done), 0
-            while True:
-                finished = p.poll() is not None
-                for m in sorted((chunk / ".done").glob("*.json")):
-                    im = int(m.stem)
-                    if im in sent:
-                        continue
-                    sent.add(im)
-                    n += 1
-                    yield {"frame": im, "files": _frame_files(chunk, im) if files is not None else {},
-                           "marker": m.read_bytes(), "node": node}
-                    if kill_after is not None and n >= kill_after:  # test hook: a node dies mid-shard
-                        p.kill()
-                        time.sleep(2.0)  # the frame reaches the driver first
-                        os._exit(1)
-                if finished:
-                    break
-                time.sleep(0.2)
+            sent = set(done)
+            try:
+                yield from _stream(p, chunk, sent, files is not None, node, kill_after)
+            finally:  # cancelled (Ctrl-C at the driver) or failed: no Blender left behind
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
         if p.returncode != 0:
             raise RenderError(f"render shard {shard} failed with exit code {p.returncode} on node {node[:12]} "
                               f"at {_last_frame(log)}\n--- last lines ---\n{_tail(log)}")
@@ -182,6 +171,28 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
     finally:
         if files is not None:
             shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _stream(p: subprocess.Popen, chunk: Path, sent: set, ship: bool, node: str, kill_after: int | None):
+    """Yield each frame the worker marks done, until the worker exits."""
+    n = 0
+    while True:
+        finished = p.poll() is not None
+        for m in sorted((chunk / ".done").glob("*.json")):
+            im = int(m.stem)
+            if im in sent:
+                continue
+            sent.add(im)
+            n += 1
+            yield {"frame": im, "files": _frame_files(chunk, im) if ship else {}, "marker": m.read_bytes(),
+                   "node": node}
+            if kill_after is not None and n >= kill_after:  # test hook: a node dies mid-shard
+                p.kill()
+                time.sleep(2.0)  # the frame reaches the driver first
+                os._exit(1)
+        if finished:
+            return
+        time.sleep(0.2)
 
 
 # --------------------------------------------------------------- the driver
@@ -261,9 +272,14 @@ def run_job_ray(job: JobSpec, address: str | None = None, shared_fs: bool = Fals
                     _write_frame(chunk, item)
                 nodes[item["node"][:12]] += 1
                 bar.update(1)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # cancel the tasks (they stop their Blender); keep only complete frames
         for g in gens:
-            ray.cancel(g, force=True)
+            ray.cancel(g)
+        from .writer import ChunkWriter
+
+        for k in shards:
+            if chunk_dir(job, k).is_dir():
+                ChunkWriter(chunk_dir(job, k), job.render).finalize()
         raise
     finally:
         bar.close()
