@@ -272,14 +272,15 @@ def run_job_ray(job: JobSpec, address: str | None = None, shared_fs: bool = Fals
                     _write_frame(chunk, item)
                 nodes[item["node"][:12]] += 1
                 bar.update(1)
-    except KeyboardInterrupt:  # cancel the tasks (they stop their Blender); keep only complete frames
+    except (KeyboardInterrupt, RenderError) as e:  # cancel the other tasks (they stop their Blender)
         for g in gens:
             ray.cancel(g)
-        from .writer import ChunkWriter
+        if isinstance(e, KeyboardInterrupt):  # keep only complete frames, as the local executor does
+            from .writer import ChunkWriter
 
-        for k in shards:
-            if chunk_dir(job, k).is_dir():
-                ChunkWriter(chunk_dir(job, k), job.render).finalize()
+            for k in shards:
+                if chunk_dir(job, k).is_dir():
+                    ChunkWriter(chunk_dir(job, k), job.render).finalize()
         raise
     finally:
         bar.close()
