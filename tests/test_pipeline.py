@@ -430,18 +430,30 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
 
 @pytest.mark.slow
 @pytest.mark.blender
-def test_selfsup_objects_as_ray_tasks_write_what_one_run_per_object_writes(texpose_run, tmp_path, monkeypatch):
+def test_selfsup_objects_as_ray_tasks_write_what_one_run_per_object_writes(tmp_path, monkeypatch):
     """texpose selfsup --executor ray: a Ray task per object (a local 127.0.0.1 instance); each object's
-    folder holds what a run of that object alone writes (the module's run of the duck)."""
+    folder holds what a run of that object alone writes."""
     if importlib.util.find_spec("ray") is None:
         pytest.skip("Ray is installed by make test")
     from texpose.pipeline.scale import run_per_object_ray
+
+    import subprocess
+    import sys
+
+    import yaml
 
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     cfg = config_from_dict({**_base(tmp_path, obj_ids=[9, 5]), **TINY})
     res = run_per_object_ray(cfg)
     assert sorted(res) == [5, 9]
-    _, alone, _ = texpose_run
+    # the duck alone, in a process of its own as a user runs it (this process's earlier tests leave state that
+    # moves the fine-tuned model: measured, the module's in-process run differs, fresh processes agree)
+    one = tmp_path / "one.yaml"
+    one.write_text(yaml.safe_dump({**_base(tmp_path, out=str(tmp_path / "alone")), **TINY}))
+    p = subprocess.run([sys.executable, "-m", "texpose.cli", "run", str(one), "--quiet"], capture_output=True,
+                       text=True, timeout=900, cwd=REPO)
+    assert p.returncode == 0, p.stderr[-2000:]
+    alone = tmp_path / "alone"
     both = tmp_path / "out" / "obj_000009"
     m_alone, m_both = (json.loads((d / "metrics.json").read_text()) for d in (alone, both))
     for k in ("syn", "selfsup"):

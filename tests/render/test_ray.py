@@ -111,9 +111,10 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     import sys
     import time
 
-    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=6, shards=3,
-                 workers=2, name="interrupted", crop={"enabled": True, "size": 40}, recipe={"name": "hdri"},
-                 render={"samples": 1, "threads": 1})
+    # long enough (60 frames) that the signal arrives while it renders
+    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=60, shards=3,
+                 workers=2, name="interrupted", crop={"enabled": True, "size": 64}, recipe={"name": "hdri"},
+                 render={"samples": 4, "threads": 1})
     job_file = tmp_path / "job.json"
     job_file.write_text(json.dumps(d))
     env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
@@ -134,5 +135,6 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     time.sleep(2)
     left = subprocess.run(["pgrep", "-f", "texpose_ray_shard"], capture_output=True, text=True).stdout.split()
     assert not left, "Blender workers left running"
+    assert len(list(out.glob("train_pbr/*/.done/*.json"))) < 60
     run_job(job_from_dict(d).validate(), progress=False)  # resumes to the whole job
-    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 6
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 60
