@@ -1,0 +1,55 @@
+"""Ctrl-C at a `texpose render --executor ray` driver (its own local Ray instance, started after
+test_ray.py's instance is shut down)."""
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import pytest
+
+from texpose.render.runner import run_job
+from texpose.render.spec import job_from_dict
+
+pytestmark = pytest.mark.blender
+if importlib.util.find_spec("ray") is None:
+    pytest.skip("Ray is installed by make test (pip install -e '.[dev,ray]')", allow_module_level=True)
+
+
+def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_root, tmp_path):
+    """SIGINT to a `texpose render --executor ray` driver (its own local instance): the tasks stop their
+    Blender workers, every frame file left has its done marker, and a rerun completes the job."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    # long enough (60 frames) that the signal arrives while it renders
+    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=60, shards=3,
+                 workers=2, name="interrupted", crop={"enabled": True, "size": 64}, recipe={"name": "hdri"},
+                 render={"samples": 4, "threads": 1})
+    job_file = tmp_path / "job.json"
+    job_file.write_text(json.dumps(d))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # nothing of another instance
+    env.update(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
+    p = subprocess.Popen([sys.executable, "-m", "texpose.cli", "render", str(job_file), "--executor", "ray",
+                          "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    out = Path(d["out_dir"])
+    t0 = time.time()
+    while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 240 and p.poll() is None:
+        time.sleep(0.1)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=120)
+    assert p.returncode != 0
+    for chunk in (out / "train_pbr").iterdir():
+        done = {m.stem for m in (chunk / ".done").glob("*.json")}
+        for sub in ("rgb", "depth", "mask", "mask_visib", "coords"):
+            for f in (chunk / sub).glob("*") if (chunk / sub).is_dir() else []:
+                assert f.name.split(".")[0].split("_")[0] in done, f
+    time.sleep(2)
+    left = subprocess.run(["pgrep", "-f", "texpose_ray_shard"], capture_output=True, text=True).stdout.split()
+    assert not left, "Blender workers left running"
+    assert len(list(out.glob("train_pbr/*/.done/*.json"))) < 60
+    run_job(job_from_dict(d).validate(), progress=False)  # resumes to the whole job
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 60
