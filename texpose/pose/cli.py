@@ -6,7 +6,7 @@ import argparse
 from ..config import default_of
 from ..data.bop import BopDataset
 from ..data.io import DataError, parse_id_list
-from ..render.spec import QUALITY_PRESETS, quality_settings
+from .scenes import add_scene_execution_arguments, apply_scene_execution_arguments
 from .config import BACKBONES, PRESETS, PoseTrainConfig, fine_tune_config, pose_recipe
 
 
@@ -36,13 +36,7 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                         "light; cached by their settings and reused by every run); default the preset's")
     t.add_argument("--scene-recipe", help="scene recipe of those (default the preset's)")
     t.add_argument("--objects-per-frame", type=int, help="objects per scene frame (default the preset's)")
-    t.add_argument("--executor", choices=("local", "ray"), default="local",
-                   help="the scene renders' executor (texpose render --executor); the same renders")
-    t.add_argument("--ray-address", default=None, help="a running Ray cluster for the scene renders")
-    t.add_argument("--scene-shards", type=int, default=1,
-                   help="BOP chunks of the scene renders (Ray renders them in parallel; part of their cache key)")
-    t.add_argument("--scene-quality", choices=tuple(QUALITY_PRESETS), default=None,
-                   help="render quality of the scene renders (texpose render --quality; default fast)")
+    add_scene_execution_arguments(t)
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders shared by runs "
                    "(default OUT/scene_renders)")
     t.add_argument("--depth-mm", default=",".join(f"{x:g}" for x in default_of(PoseTrainConfig, "depth_mm")),
@@ -138,9 +132,7 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
     scenes = replace(cfg.scenes, cache_dir=args.scene_cache, backgrounds=args.backgrounds,
                      **{k: v for k, v in (("frames", args.scene_frames), ("recipe", args.scene_recipe),
                                           ("objects_per_frame", args.objects_per_frame)) if v is not None})
-    if args.scene_quality:
-        scenes = replace(scenes, render=replace(scenes.render, **quality_settings(args.scene_quality, "--scene-quality")))
-    scenes = replace(scenes, executor=args.executor, ray_address=args.ray_address, shards=args.scene_shards)
+    scenes = apply_scene_execution_arguments(scenes, args)
     return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(cfg.augment, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,

@@ -98,4 +98,27 @@ def render_scenes(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderConfi
     return d
 
 
+def add_scene_execution_arguments(t) -> None:
+    """The scene renders' executor and quality flags of train-pose and train-detector."""
+    from ..render.spec import QUALITY_PRESETS
+
+    t.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="the scene renders' executor (texpose render --executor); the same renders")
+    t.add_argument("--ray-address", default=None, help="a running Ray cluster for the scene renders")
+    t.add_argument("--scene-shards", type=int, default=1,
+                   help="BOP chunks of the scene renders (Ray renders them in parallel; part of their cache key)")
+    t.add_argument("--scene-quality", choices=tuple(QUALITY_PRESETS), default=None,
+                   help="render quality of the scene renders (texpose render --quality; default fast)")
+
+
+def apply_scene_execution_arguments(scenes: SceneRenderConfig, args) -> SceneRenderConfig:
+    """``scenes`` with the flags of :func:`add_scene_execution_arguments`."""
+    from ..render.spec import quality_settings
+
+    if args.scene_quality:
+        scenes = replace(scenes, render=replace(scenes.render, **quality_settings(args.scene_quality, "--scene-quality")))
+    scenes = replace(scenes, executor=args.executor, ray_address=args.ray_address, shards=args.scene_shards)
+    return scenes
+
+
 __all__ = ["SceneRenderConfig", "scene_render_job", "scene_objects", "render_scenes"]

@@ -9,7 +9,7 @@ import numpy as np
 from ...config import default_of
 from ...data.bop import BopDataset
 from ...data.io import DataError, parse_id_list
-from ...render.spec import QUALITY_PRESETS, quality_settings
+from ..scenes import add_scene_execution_arguments, apply_scene_execution_arguments
 from .config import DetectConfig, DetectorTrainConfig
 
 
@@ -29,13 +29,7 @@ def add_detector_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--distractors", default=f"{sc.distractors[0]},{sc.distractors[1]}", metavar="MIN,MAX",
                    help="object-sized random primitives per scene frame beside / behind the objects")
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders (default OUT/scene_renders)")
-    t.add_argument("--executor", choices=("local", "ray"), default="local",
-                   help="the scene renders' executor (texpose render --executor); the same renders")
-    t.add_argument("--ray-address", default=None, help="a running Ray cluster for the scene renders")
-    t.add_argument("--scene-shards", type=int, default=1,
-                   help="BOP chunks of the scene renders (Ray renders them in parallel; part of their cache key)")
-    t.add_argument("--scene-quality", choices=tuple(QUALITY_PRESETS), default=None,
-                   help="render quality of the scene renders (texpose render --quality; default fast)")
+    add_scene_execution_arguments(t)
     t.add_argument("--backgrounds", help="photo folder of the images / room recipes")
     t.add_argument("--train-dataset", help="BOP dataset with GT to train on as well (e.g. a train_pbr download)")
     t.add_argument("--train-split", default="train_pbr")
@@ -95,9 +89,7 @@ def run_train_detector(args) -> int:
     scenes = replace(base.scenes, frames=args.scene_frames, objects_per_frame=args.objects_per_frame,
                      recipe=args.scene_recipe, cache_dir=args.scene_cache, backgrounds=args.backgrounds,
                      distractors=_range(args.distractors, "--distractors"))
-    if args.scene_quality:
-        scenes = replace(scenes, render=replace(scenes.render, **quality_settings(args.scene_quality, "--scene-quality")))
-    scenes = replace(scenes, executor=args.executor, ray_address=args.ray_address, shards=args.scene_shards)
+    scenes = apply_scene_execution_arguments(scenes, args)
     try:
         w, h = (int(v) for v in args.input_size.lower().split("x"))
         model = replace(base.model, input_width=w, input_height=h)
