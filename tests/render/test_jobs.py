@@ -101,3 +101,34 @@ def test_cli_reports_bad_job(tmp_path):
     r = subprocess.run([sys.executable, "-m", "texpose.render.cli", "render", str(p)], cwd=REPO,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode != 0 and "missing.ply not found" in r.stderr
+
+
+def test_killed_runner_leaves_no_blender_and_resumes(tiny_job, lmo_root, tmp_path):
+    """SIGKILL to `texpose render` (no chance to clean up): its Blender worker dies with it (parent-death
+    signal) and a rerun renders the rest."""
+    import os
+    import signal
+    import time
+
+    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=40,
+                 name="killed", crop={"enabled": True, "size": 48}, recipe={"name": "hdri"})
+    job_file = tmp_path / "job.json"
+    job_file.write_text(json.dumps(d))
+    p = subprocess.Popen([sys.executable, "-m", "texpose.cli", "render", str(job_file), "--no-progress"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = Path(d["out_dir"])
+    t0 = time.time()
+    while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 120 and p.poll() is None:
+        time.sleep(0.1)
+    workers = subprocess.run(["pgrep", "-f", f"blender.worker {out}"], capture_output=True, text=True).stdout.split()
+    assert workers, "no worker seen rendering"
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    time.sleep(1.0)
+    left = [w for w in workers if Path(f"/proc/{w}").exists()
+            and "blender.worker" in Path(f"/proc/{w}/cmdline").read_bytes().decode(errors="replace")]
+    assert not left, "Blender worker left running after its runner was killed"
+    done = {m.stem for m in out.glob("train_pbr/*/.done/*.json")}
+    assert 0 < len(done) < 40
+    run_job(job_from_dict(d).validate(), progress=False)
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == len(list(out.glob("train_pbr/*/.done/*.json"))) == 40

@@ -59,4 +59,3 @@ def prepare(job: JobSpec) -> Path:
     write_run_info(out, "render", job, job.seed)
     return job_path
 
-

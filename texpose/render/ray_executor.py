@@ -120,15 +120,6 @@ def _frame_files(chunk: Path, im: int) -> dict[str, bytes]:
     return out
 
 
-def _die_with_parent() -> None:
-    """In the Blender worker before exec: killed with the task's process (a cancelled task, a Ray worker
-    or driver that dies) instead of rendering on as an orphan. Linux: prctl(PR_SET_PDEATHSIG, SIGKILL)."""
-    import ctypes
-    import signal
-
-    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))
-
-
 HOOKS = (KILL_ENV, "TEXPOSE_RENDER_CRASH_AT")  # test hooks the driver passes on (workers keep their own env)
 
 
@@ -164,8 +155,7 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
         with open(log, "a") as fh:
             p = subprocess.Popen([python or sys.executable, "-m", "texpose.render.blender.worker", str(job_path),
                                   str(shard), "--threads", str(threads)], stdout=fh, stderr=subprocess.STDOUT,
-                                 env=env, cwd=str(Path(__file__).resolve().parents[2]),
-                                 preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+                                 env=env, cwd=str(Path(__file__).resolve().parents[2]))
             sent = set(done)
             try:
                 yield from _stream(p, chunk, sent, files is not None, node, kill_after)

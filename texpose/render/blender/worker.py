@@ -95,7 +95,21 @@ def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> i
     return len(todo)
 
 
+def die_with_parent() -> None:
+    """Killed with the process that started this worker (a runner killed by a signal, a cancelled Ray task)
+    instead of rendering on as an orphan. Linux: prctl(PR_SET_PDEATHSIG, SIGKILL); elsewhere nothing."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        parent = os.getppid()
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))
+        if os.getppid() != parent:  # it died before the prctl: nobody waits for this shard
+            sys.exit(1)
+
+
 def main(argv: list[str] | None = None) -> int:
+    die_with_parent()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("job")
     ap.add_argument("shard", type=int)
