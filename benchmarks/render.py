@@ -2,7 +2,7 @@
 configuration of the same scenes, measured in the same run (ratios are what
 count on a shared machine), plus label accuracy against ray casting.
 
-Scenes (LM-O models from ../shared/data/lmo, HDRI world from the bpy wheel):
+Scenes (LM-O models from ../shared/data/lmo, HDRI world from the bpy wheel; --recipe another of blender_scenes/):
   crop128: one model (duck) at random views, a 128x128 zoomed crop per frame;
   scene640: the 8 LM-O models at the ground-truth poses of real images, 640x480.
 Configurations:
@@ -17,6 +17,10 @@ Throughput = frames / summed per-frame time (process start-up, ~5 s, excluded
 and printed separately).
 
     python benchmarks/render.py [--crops 12] [--scenes 4] [--repeats 2] [--out DIR] [--device cpu]
+    python benchmarks/render.py --quality [--configs "8 spp;8 spp + oidn fast"] [--only crop128] [--recipe plain]
+
+--quality: PSNR / SSIM against a converged reference of the same frames, over the frame, inside the
+objects' masks and in the 2 px inside their silhouettes.
 """
 from __future__ import annotations
 
@@ -53,6 +57,9 @@ QUALITY_CONFIGS = {
     "4 spp + oidn fast": {**OURS, "samples": 4, "denoise": "oidn", "denoise_quality": "fast"},
     "8 spp + oidn fast": {**OURS, "denoise": "oidn", "denoise_quality": "fast"},
     "16 spp + oidn fast": {**OURS, "samples": 16, "denoise": "oidn", "denoise_quality": "fast"},
+    "8 spp + oidn fast, world kept": {**OURS, "denoise": "oidn", "denoise_quality": "fast", "denoise_world": "keep"},
+    "8 spp + oidn fast, world filtered": {**OURS, "denoise": "oidn", "denoise_quality": "fast",
+                                          "denoise_world": "filter"},
     "8 spp + oidn balanced": {**OURS, "denoise": "oidn", "denoise_quality": "balanced"},
     "8 spp + oidn fast, clamp 1": {**OURS, "denoise": "oidn", "denoise_quality": "fast", "clamp_indirect": 1.0},
     "16 spp + oidn fast, clamp 1": {**OURS, "samples": 16, "denoise": "oidn", "denoise_quality": "fast",
@@ -63,11 +70,20 @@ QUALITY_CONFIGS = {
     "8 spp + oidn fast, AA": {**OURS, "denoise": "oidn", "denoise_quality": "fast", "label_render": "separate",
                               "filter_width": 1.5},
     "32 spp + oidn balanced": {**OURS, "samples": 32, "denoise": "oidn", "denoise_quality": "balanced"},
+    # more samples only where needed: pixels may stop after 4 samples (Cycles' automatic minimum is ~40)
+    "16 spp, adaptive 0.05 from 4 + oidn fast": {**OURS, "samples": 16, "adaptive_min_samples": 4, "denoise": "oidn",
+                                                 "denoise_quality": "fast"},
+    "24 spp, adaptive 0.05 from 4 + oidn fast": {**OURS, "samples": 24, "adaptive_min_samples": 4, "denoise": "oidn",
+                                                 "denoise_quality": "fast"},
+    "24 spp, adaptive 0.1 from 4 + oidn fast": {**OURS, "samples": 24, "adaptive_threshold": 0.1,
+                                                "adaptive_min_samples": 4, "denoise": "oidn", "denoise_quality": "fast"},
+    "32 spp, adaptive 0.1 from 8 + oidn fast": {**OURS, "samples": 32, "adaptive_threshold": 0.1,
+                                                "adaptive_min_samples": 8, "denoise": "oidn", "denoise_quality": "fast"},
     "blenderproc": BPROC,
 }
 
 
-def scene_jobs(out: Path, n_crops: int, n_scenes: int) -> dict[str, dict]:
+def scene_jobs(out: Path, n_crops: int, n_scenes: int, recipe: str = "hdri") -> dict[str, dict]:
     sc = (LMO / "test" / "000002").resolve()
     models = sorted((LMO / "models").resolve().glob("obj_*.ply"))
     gt = json.loads((sc / "scene_gt.json").read_text())
@@ -75,11 +91,11 @@ def scene_jobs(out: Path, n_crops: int, n_scenes: int) -> dict[str, dict]:
     return {
         "crop128": {"objects": [{"path": str(LMO.resolve() / "models" / "obj_000009.ply"), "obj_id": 9}],
                     "num_frames": n_crops, "seed": 1, "crop": {"enabled": True, "size": 128},
-                    "pose": {"random": {"distance_mm": [400.0, 1000.0]}}, "recipe": {"name": "hdri"}},
+                    "pose": {"random": {"distance_mm": [400.0, 1000.0]}}, "recipe": {"name": recipe}},
         "scene640": {"objects": [{"path": str(p), "obj_id": int(p.stem[4:])} for p in models],
                      "pose": {"kind": "list", "scene_gt": str(sc / "scene_gt.json"),
                               "scene_camera": str(sc / "scene_camera.json"), "im_ids": ids},
-                     "camera": {"width": 640, "height": 480}, "recipe": {"name": "hdri"}},
+                     "camera": {"width": 640, "height": 480}, "recipe": {"name": recipe}},
     }
 
 
@@ -125,12 +141,14 @@ def _images(out: Path, name: str, sub: str) -> dict[str, np.ndarray]:
 def image_quality(out: Path, name: str, ref: str) -> dict:
     """PSNR / SSIM (11 x 11 Gaussian, kornia) of run ``name``'s RGB against run ``ref``'s over whole
     frames and inside the union of the objects' visible masks (the reference's)."""
+    import cv2
     import kornia
     import torch
 
     got, want = _images(out, name, "rgb"), _images(out, ref, "rgb")
     masks = _images(out, ref, "mask_visib")
-    ps_f, ps_m, ss_f, ss_m = [], [], [], []
+    ps_f, ps_m, ps_b, ss_f, ss_m = [], [], [], [], []
+    ring = np.ones((5, 5), np.uint8)
     for k, a in want.items():
         b = got[k]
         stem = k.split(".")[0]
@@ -142,13 +160,38 @@ def image_quality(out: Path, name: str, ref: str) -> dict:
         se = ((a32 - b32) ** 2).mean(-1)
         ps_f.append(-10 * np.log10(max(se.mean(), 1e-12)))
         ps_m.append(-10 * np.log10(max(se[m].mean(), 1e-12)) if m.any() else np.nan)
+        band = m & ~(cv2.erode(m.astype(np.uint8), ring) > 0)  # the 2 px inside the silhouettes
+        ps_b.append(-10 * np.log10(max(se[band].mean(), 1e-12)) if band.any() else np.nan)
         t = lambda x: torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1)[None].float()  # noqa: E731
         ss = kornia.metrics.ssim(t(a32), t(b32), 11).mean(1)[0].numpy()
         ss_f.append(ss.mean())
         ss_m.append(ss[m].mean() if m.any() else np.nan)
     f = lambda v: float(np.nanmean(v))  # noqa: E731
     return {"psnr_frame": f(ps_f), "psnr_mask": f(ps_m), "ssim_frame": f(ss_f), "ssim_mask": f(ss_m),
-            "psnr_mask_min": float(np.nanmin(ps_m))}
+            "psnr_mask_min": float(np.nanmin(ps_m)), "psnr_edge": f(ps_b)}
+
+
+def _slug(cfg: str) -> str:
+    return cfg.replace(" ", "").replace("+", "_").replace(",", "")
+
+
+def _figure(out: Path, scene: str, runs: list[str], labels: list[str]) -> None:
+    """OUT/render_quality_<scene>.png: the first frame of each run side by side, labelled (crops x2)."""
+    import cv2
+
+    tiles = []
+    for run_name, label in zip(runs, labels):
+        ims = _images(out, run_name, "rgb")
+        if not ims:
+            continue
+        im = next(iter(ims.values()))
+        if im.shape[0] <= 160:
+            im = cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+        im = im.copy()
+        cv2.putText(im, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(im, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(im)
+    cv2.imwrite(str(out / f"render_quality_{scene}.png"), np.concatenate(tiles, 1))
 
 
 def quality_benchmark(out: Path, jobs: dict, cores: int, device: str, configs: list[str]) -> dict:
@@ -168,15 +211,17 @@ def quality_benchmark(out: Path, jobs: dict, cores: int, device: str, configs: l
                   f"{ref_cfg.get('filter_width', 0.01)} px): {1 / r['fps']:.1f} s per frame", flush=True)
         for cfg in configs:
             ref = f"{scene}_reference_aa" if aa(cfg) else f"{scene}_reference"
-            name = f"{scene}_{cfg.replace(' ', '').replace('+', '_').replace(',', '')}"
+            name = f"{scene}_{_slug(cfg)}"
             if (out / name).exists():  # a timed run needs a fresh folder
                 shutil.rmtree(out / name)
             r = run(name, base, QUALITY_CONFIGS[cfg], out, 1, cores, device)
             r.update(image_quality(out, name, ref))
             rows[(scene, cfg)] = r
             print(f"  {scene:9s} {cfg:22s} {1 / r['fps']:6.3f} s/frame (render {r['render_s']:.3f})  PSNR frame "
-                  f"{r['psnr_frame']:5.2f} dB, masks {r['psnr_mask']:5.2f} (worst frame {r['psnr_mask_min']:5.2f}); "
+                  f"{r['psnr_frame']:5.2f} dB, masks {r['psnr_mask']:5.2f} (worst frame {r['psnr_mask_min']:5.2f}, "
+                  f"2 px inside the silhouettes {r['psnr_edge']:5.2f}); "
                   f"SSIM {r['ssim_frame']:.4f} / {r['ssim_mask']:.4f}", flush=True)
+        _figure(out, scene, [f"{scene}_reference"] + [f"{scene}_{_slug(c)}" for c in configs], ["reference"] + configs)
     print("\n| frame | configuration | s per labelled frame | PSNR frame / masks (dB) | SSIM frame / masks | "
           "speed vs blenderproc-style |\n|---|---|---|---|---|---|")
     for scene in jobs:
@@ -201,10 +246,12 @@ def main() -> int:
     ap.add_argument("--configs", default=";".join(QUALITY_CONFIGS),
                     help=f"--quality: semicolon-separated configurations of {list(QUALITY_CONFIGS)}")
     ap.add_argument("--only", default=None, help="one scene: crop128 or scene640")
+    ap.add_argument("--recipe", default="hdri", help="the scenes' recipe (blender_scenes/; plain: a composited "
+                    "background colour)")
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="texpose_bench_render_"))
     cores = len(os.sched_getaffinity(0))
-    jobs = scene_jobs(out, a.crops, a.scenes)
+    jobs = scene_jobs(out, a.crops, a.scenes, a.recipe)
     casters = {int(p.stem[4:]): MeshRaycaster(load_mesh(p)) for p in sorted((LMO / "models").glob("obj_*.ply"))}
     print(f"render benchmark: {cores} cores, device {a.device}, outputs in {out}")
     if a.only:

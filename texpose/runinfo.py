@@ -57,11 +57,14 @@ def config_key(cfg: Any) -> Any:
     """A stage config (nested dataclasses) as its part of a stage key: every field but the
     EXECUTION_ONLY ones, so that the key follows the config without a hand-typed list. A dataclass's
     ``KEY_SINCE`` maps fields added later to the default that behaves as before: at that value they are
-    left out, so that caches and finished stages of earlier versions keep their keys."""
+    left out, so that caches and finished stages of earlier versions keep their keys; its method
+    ``key_ignored()`` names fields that the others make irrelevant (a denoiser's settings without it)."""
     if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
         since = getattr(cfg, "KEY_SINCE", {})
+        ignored = cfg.key_ignored() if hasattr(cfg, "key_ignored") else set()
         return {f.name: config_key(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)
-                if f.name not in EXECUTION_ONLY and not (f.name in since and getattr(cfg, f.name) == since[f.name])}
+                if f.name not in EXECUTION_ONLY and f.name not in ignored
+                and not (f.name in since and getattr(cfg, f.name) == since[f.name])}
     d = to_jsonable(cfg)
     if isinstance(d, dict):
         return {k: config_key(v) for k, v in d.items() if k not in EXECUTION_ONLY}

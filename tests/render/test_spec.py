@@ -250,3 +250,18 @@ def test_recipes_scatter_distractors_beside_the_targets(name, bg_folder):
             assert all(np.linalg.norm(p - c) > rc + r for c, rc in spheres)
             assert min(np.linalg.norm(p - c) for c, _ in targets) < 50.0 + 80.0 + 400.0 + 300.0  # near them
             spheres.append((p, r))
+
+
+def test_render_cache_keys_follow_what_changes_the_images():
+    """Fields added later stay out of the keys at their old behaviour (earlier caches keep their keys), and a
+    denoiser's settings count only with that denoiser."""
+    from texpose.render.spec import RenderSettings
+    from texpose.runinfo import config_key
+
+    key = config_key(RenderSettings())
+    assert not {"denoise_quality", "clamp_indirect", "filter_glossy", "light_tree", "denoise_world",
+                "adaptive_min_samples"} & set(key)
+    assert config_key(RenderSettings(denoise_world="keep")) == key  # no denoiser: irrelevant
+    assert config_key(RenderSettings(adaptive_min_samples=4)) != key
+    auto, filt = (config_key(RenderSettings(denoise="oidn", denoise_world=w)) for w in ("auto", "filter"))
+    assert auto != filt and "denoise_world" not in filt  # filter: the renders of the first OIDN version

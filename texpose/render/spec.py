@@ -167,8 +167,9 @@ DENOISERS = ("none", "oidn", "cycles")
 DENOISE_QUALITIES = ("fast", "balanced", "high")
 # ``--quality`` / ``render.quality``: named Cycles settings, measured against a converged reference of the
 # same frames (benchmarks/render.py --quality, 640 x 480, 2 cores, PSNR inside the object masks / over the
-# frame): fast 21.8 / 33.4 dB (visible grain and fireflies), clean 29.5 / 40.7 dB, high 32 spp + the
-# balanced denoiser. ``fast`` is RenderSettings' defaults until the pose measurement of issue 27 decides.
+# frame): fast 21.8 / 33.4 dB (visible grain and fireflies), clean 29.5 / 40.7 dB (plain recipe's composited
+# background, 128 px crops: 37.6 / 43.3), high 32 spp + the balanced denoiser. ``fast`` is RenderSettings' defaults
+# until the pose measurement of issue 27 decides.
 QUALITY_PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"samples": 8, "adaptive_threshold": 0.05, "denoise": "none"},
     "clean": {"samples": 8, "adaptive_threshold": 0.05, "denoise": "oidn", "denoise_quality": "fast"},
@@ -187,14 +188,19 @@ def quality_settings(name: str, where: str = "render.quality") -> dict[str, Any]
 class RenderSettings:
     """Cycles settings.
 
-    samples / adaptive_threshold (0 = off); denoise: ``none``, ``oidn`` (one persistent Open Image
-    Denoise filter per worker on the beauty pass, guided by Cycles' albedo and normal passes; quality
-    ``denoise_quality``: fast / balanced / high) or ``cycles`` (Cycles' own OIDN, set up per frame: the
-    BlenderProc way, for comparisons); clamp_indirect (Cycles' indirect sample clamp, 0 = off) and
-    filter_glossy (its blur of glossy paths) remove fireflies; light_tree: Cycles' light tree;
-    max_bounces; supersample: odd factor s: the image is rendered at s x the
-    resolution with pixel-centre samples, labels are read at the centre sub-pixel
-    (exact) and RGB is box-filtered (anti-aliased); threads 0 = all cores;
+    samples / adaptive_threshold (0 = off) / adaptive_min_samples (before a pixel may stop; 0: Cycles'
+    automatic value, which at a 0.05 threshold exceeds 32 samples, so that few-sample renders never stop
+    early); denoise: ``none``, ``oidn`` (one persistent Open Image Denoise filter per worker on the beauty
+    pass, guided by Cycles' albedo and normal passes; quality ``denoise_quality``: fast / balanced / high;
+    ``denoise_world``: pixels that hit nothing are exact with point-sampled colour: ``keep`` leaves them
+    out of the filter, which sees the surfaces continued over them; ``filter``: the whole image through the
+    filter; ``auto``: keep where the film is transparent (the background is composited after the filter,
+    which would blend the film's black into the silhouettes), filter where the world is seen, a background
+    like any other to the filter) or ``cycles`` (Cycles' own OIDN, set up per frame: the BlenderProc way,
+    for comparisons); clamp_indirect (Cycles' indirect sample clamp, 0 = off) and filter_glossy (its blur
+    of glossy paths) remove fireflies; light_tree: Cycles' light tree; max_bounces; supersample: odd
+    factor s: the image is rendered at s x the resolution with pixel-centre samples, labels are read at
+    the centre sub-pixel (exact) and RGB is box-filtered (anti-aliased); threads 0 = all cores;
     rgb_format png/jpg; label_render: ``same`` (labels from the passes of the
     colour render) or ``separate`` (a second 1-sample render for the labels, the
     BlenderProc way, only for comparisons); filter_width: pixel filter of the
@@ -205,12 +211,14 @@ class RenderSettings:
 
     # fields added after renders were cached, at the values that render as before (runinfo.config_key)
     KEY_SINCE: ClassVar[dict[str, Any]] = {"denoise_quality": "fast", "clamp_indirect": 10.0, "filter_glossy": 1.0,
-                                           "light_tree": False}
+                                           "light_tree": False, "denoise_world": "filter", "adaptive_min_samples": 0}
 
     samples: int = 8
     adaptive_threshold: float = 0.05
+    adaptive_min_samples: int = 0
     denoise: str = "none"
     denoise_quality: str = "fast"
+    denoise_world: str = "auto"
     clamp_indirect: float = 10.0
     filter_glossy: float = 1.0
     light_tree: bool = False
@@ -226,6 +234,10 @@ class RenderSettings:
     persistent_data: bool = True
     label_render: str = "same"
     filter_width: float = 0.01
+
+    def key_ignored(self) -> set[str]:
+        """Fields without effect on the images given the others (left out of cache keys)."""
+        return set() if self.denoise == "oidn" else {"denoise_world"}
 
 
 @dataclass
@@ -326,10 +338,14 @@ class JobSpec:
         s = self.render
         if s.samples < 1:
             err.add(f"render.samples: must be >= 1, got {s.samples}")
+        if s.adaptive_min_samples < 0:
+            err.add(f"render.adaptive_min_samples: must be >= 0, got {s.adaptive_min_samples}")
         if s.denoise not in DENOISERS:
             err.add(f"render.denoise: {s.denoise!r} not in {DENOISERS}")
         if s.denoise_quality not in DENOISE_QUALITIES:
             err.add(f"render.denoise_quality: {s.denoise_quality!r} not in {DENOISE_QUALITIES}")
+        if s.denoise_world not in ("auto", "keep", "filter"):
+            err.add(f"render.denoise_world: {s.denoise_world!r} not in ('auto', 'keep', 'filter')")
         if s.clamp_indirect < 0 or s.filter_glossy < 0:
             err.add(f"render.clamp_indirect / filter_glossy: must be >= 0, got {s.clamp_indirect} / {s.filter_glossy}")
         if s.supersample < 1 or s.supersample % 2 == 0:

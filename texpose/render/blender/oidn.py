@@ -5,8 +5,9 @@ frame: 8 spp + denoising took 5.0 s per 640 x 480 frame here against 1.0 s witho
 :class:`Denoiser` (one OIDN device, one filter per image size) for all its frames and denoises the beauty
 pass only, guided by Cycles' first-hit albedo and normal passes (``Denoising Albedo`` / ``Denoising
 Normal``), which are taken as clean (``cleanAux``): with pixel-centre samples they carry no anti-aliasing
-noise. The label passes are never touched. Measured on 2 cores (640 x 480 / 128 x 128): quality ``fast``
-0.29 / 0.016 s, ``balanced`` 0.57 / 0.03 s, ``high`` 1.44 / 0.08 s.
+noise. The label passes are never touched, nor are the pixels that hit nothing where the background is
+composited later (a transparent film: :func:`extend_surfaces`). Measured on 2 cores (640 x 480 / 128 x
+128): quality ``fast`` 0.29 / 0.016 s, ``balanced`` 0.57 / 0.03 s, ``high`` 1.44 / 0.08 s.
 
 OIDN's C API (oidn.h, 2.x): devices, buffers, filters; images are set from buffers so the same code runs
 on a CUDA device (``--device cuda``), where host pointers would not do.
@@ -63,6 +64,34 @@ def _load(path: Path) -> ctypes.CDLL:
     return lib
 
 
+def fill_nearest(outside: np.ndarray, *images: np.ndarray) -> list[np.ndarray]:
+    """Each (H, W, C) image with the pixels of ``outside`` (H, W) bool replaced by the nearest pixel not in it."""
+    from scipy import ndimage
+
+    iy, ix = ndimage.distance_transform_edt(outside, return_distances=False, return_indices=True)
+    return [im[iy, ix] for im in images]
+
+
+def extend_surfaces(outside: np.ndarray, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                    sigma: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The denoiser's inputs with the surfaces continued over ``outside`` (H, W) bool (the exact background).
+
+    The filter then sees no edge at the point-sampled silhouettes (it was trained on anti-aliased ones) and
+    blends no background into the surfaces' edge pixels. The guides take their nearest surface pixel; the
+    colour takes the surfaces' local mean (a Gaussian of ``sigma`` px normalised by the surfaces' share):
+    copies of the edge pixels' noise would look like structure to the filter, which then keeps it (on a
+    synthetic disc: edge error 0.017 against 0.052 with copies and 0.043 for the whole image filtered)."""
+    import cv2
+
+    fg = (~outside).astype(np.float32)
+    num = cv2.GaussianBlur(np.ascontiguousarray(color[..., :3], np.float32) * fg[..., None], (0, 0), sigma)
+    den = cv2.GaussianBlur(fg, (0, 0), sigma)
+    mean = num / np.maximum(den, 1e-6)[..., None]
+    mean = fill_nearest(outside & (den < 0.1), mean)[0]  # far from every surface: the nearest supported mean
+    albedo, normal = fill_nearest(outside, albedo, normal)
+    return np.where(outside[..., None], mean, color[..., :3]), albedo, normal
+
+
 class Denoiser:
     """One OIDN device and ``RT`` filter, reused for every frame of a worker.
 
@@ -107,10 +136,16 @@ class Denoiser:
         self._check("filter")
         self._size = (H, W)
 
-    def denoise(self, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    def denoise(self, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                exact: np.ndarray | None = None) -> np.ndarray:
+        """``exact`` (H, W) bool: pixels whose colour is already exact (the world seen through the pixel
+        centre); they keep it, and the filter sees the surfaces continued over them (:func:`extend_surfaces`)."""
         H, W = color.shape[:2]
         if self._size != (H, W):
             self._setup(H, W)
+        if exact is not None and exact.any() and not exact.all():
+            keep = color.copy()
+            color, albedo, normal = extend_surfaces(exact, color, albedo, normal)
         n = H * W * 12
         for k, a in ((b"color", color), (b"albedo", albedo), (b"normal", normal)):
             a = np.ascontiguousarray(a[..., :3], dtype=np.float32)
@@ -119,6 +154,8 @@ class Denoiser:
         self._check("execute")
         out = np.empty((H, W, 3), np.float32)
         self.lib.oidnReadBuffer(self._bufs[b"output"], 0, n, out.ctypes.data)
+        if exact is not None and exact.any() and not exact.all():
+            out[exact] = keep[exact][..., :3]
         return out
 
     def _free(self) -> None:

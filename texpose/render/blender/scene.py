@@ -24,7 +24,7 @@ import numpy as np
 from ...data.io import read_exr
 from ...geometry.conventions import T_CV2GL, blender_camera_from_K, invert_T
 from ...geometry.mesh import Mesh
-from ..labels import RenderPasses, srgb_to_linear
+from ..labels import BACKGROUND_DEPTH, RenderPasses, srgb_to_linear
 from ..plan import FramePlan
 from ..recipes import MAX_PRIMITIVES
 from ..spec import JobSpec
@@ -128,6 +128,7 @@ class BlenderScene:
         cy.use_adaptive_sampling = s.adaptive_threshold > 0
         if s.adaptive_threshold > 0:
             cy.adaptive_threshold = float(s.adaptive_threshold)
+            cy.adaptive_min_samples = int(s.adaptive_min_samples)
         cy.use_denoising = s.denoise == "cycles"  # Cycles' own OIDN: BlenderProc's way, for comparisons
         if s.denoise == "cycles":
             cy.denoiser = "OPENIMAGEDENOISE"
@@ -497,8 +498,13 @@ class BlenderScene:
         if self.denoiser is not None:  # the beauty pass only: the labels stay point samples
             t1 = time.perf_counter()
             g = lambda name: np.stack([_channel(ch, f".{name}.{c}") for c in name_axes(name)], -1)  # noqa: E731
+            # with point-sampled colour, pixels that hit nothing show the world (or the transparent film)
+            # exactly: kept out of the filter (a 1.5 px filter mixes them with surfaces: all filtered)
+            s, d = self.job.render, passes.depth_mm
+            keep = s.denoise_world == "keep" or (s.denoise_world == "auto" and self.sc.render.film_transparent)
+            exact = ~(np.isfinite(d) & (d < BACKGROUND_DEPTH)) if keep and s.label_render == "same" else None
             passes.rgba[..., :3] = self.denoiser.denoise(passes.rgba[..., :3], g("Denoising Albedo"),
-                                                         g("Denoising Normal"))
+                                                         g("Denoising Normal"), exact)
             dt += time.perf_counter() - t1
         return passes, dt
 
