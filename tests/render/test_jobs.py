@@ -131,4 +131,23 @@ def test_killed_runner_leaves_no_blender_and_resumes(tiny_job, lmo_root, tmp_pat
     done = {m.stem for m in out.glob("train_pbr/*/.done/*.json")}
     assert 0 < len(done) < 40
     run_job(job_from_dict(d).validate(), progress=False)
-    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == len(list(out.glob("train_pbr/*/.done/*.json"))) == 40
+    # the rerun's finalize drops a marker's temporary file that the kill may have left
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == len(list(out.glob("train_pbr/*/.done/*"))) == 40
+
+
+def test_finalize_ignores_a_killed_marker_write(tmp_path):
+    """A kill during a done marker's atomic write leaves its hidden temporary file (complete or not): it is no
+    frame, is not counted, and finalize removes it (as the other folders' temporary files)."""
+    from texpose.render.jobfiles import _count_done
+    from texpose.render.spec import RenderSettings
+    from texpose.render.writer import ChunkWriter, done_markers
+
+    w = ChunkWriter(tmp_path / "train_pbr" / "000000", RenderSettings())
+    (w.done_dir / ".000003.x1y2.tmp.json").write_text('{"im_id": 3, "scene_ca')  # cut mid-write
+    (w.dir / "rgb").mkdir()
+    (w.dir / "rgb" / "000003.png").write_bytes(b"")  # the frame's image, renamed before the kill
+    assert done_markers(w.done_dir) == []
+    job = job_from_dict({"objects": [{"path": "m.ply", "obj_id": 1}], "out_dir": str(tmp_path)})
+    assert _count_done(job) == 0
+    assert w.finalize() == 0
+    assert not list(w.done_dir.iterdir()) and not list((w.dir / "rgb").iterdir())

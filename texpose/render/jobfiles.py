@@ -9,6 +9,7 @@ from ..data.bop import CameraInfo, write_camera
 from ..data.io import write_json
 from ..runinfo import write_run_info
 from .spec import JobSpec, save_job
+from .writer import MARKERS
 
 
 class RenderError(RuntimeError):
@@ -17,7 +18,7 @@ class RenderError(RuntimeError):
 
 def _count_done(job: JobSpec) -> int:
     root = Path(job.out_path) / job.split
-    return sum(1 for _ in root.glob("*/.done/*.json")) if root.is_dir() else 0
+    return sum(1 for _ in root.glob(f"*/.done/{MARKERS}")) if root.is_dir() else 0
 
 
 def _last_frame(log: Path) -> str:

@@ -31,6 +31,7 @@ from ..runinfo import write_run_info
 from .jobfiles import RenderError, _last_frame, _tail, prepare
 from .shards import chunk_dir, shard_frames
 from .spec import JobSpec, job_from_dict
+from .writer import done_markers
 
 INSTALL_HINT = "the ray executor needs Ray: pip install 'texpose[ray]' (or pip install ray)"
 CHUNK_JSON = ("scene_camera.json", "scene_gt.json", "scene_gt_info.json")
@@ -178,7 +179,7 @@ def _stream(p: subprocess.Popen, chunk: Path, sent: set, ship: bool, node: str, 
     n = 0
     while True:
         finished = p.poll() is not None
-        for m in sorted((chunk / ".done").glob("*.json")):
+        for m in done_markers(chunk / ".done"):  # not a marker's temporary file, being written
             im = int(m.stem)
             if im in sent:
                 continue
@@ -198,7 +199,7 @@ def _stream(p: subprocess.Popen, chunk: Path, sent: set, ship: bool, node: str, 
 # --------------------------------------------------------------- the driver
 def _done_markers(chunk: Path) -> dict[int, bytes]:
     d = chunk / ".done"
-    return {int(p.stem): p.read_bytes() for p in sorted(d.glob("*.json"))} if d.is_dir() else {}
+    return {int(p.stem): p.read_bytes() for p in done_markers(d)}
 
 
 def _write_frame(chunk: Path, item: dict) -> None:

@@ -26,6 +26,12 @@ from .plan import FramePlan
 from .spec import RenderSettings
 
 FOLDERS = ("rgb", "depth", "mask", "mask_visib", "coords", "depth_exr")
+MARKERS = "[0-9]*.json"  # done markers {im:06d}.json; not the hidden temporary files of their atomic writes
+
+
+def done_markers(done_dir: Path) -> list[Path]:
+    """The frames' done markers in ``done_dir`` (sorted), without a killed or ongoing write's temporary file."""
+    return sorted(done_dir.glob(MARKERS)) if done_dir.is_dir() else []
 
 
 class ChunkWriter:
@@ -79,9 +85,11 @@ class ChunkWriter:
         """Merge the done records into the chunk's BOP JSON files and delete files of
         frames that never completed. Returns the number of complete frames."""
         recs = {}
-        for p in sorted(self.done_dir.glob("*.json")):
+        for p in done_markers(self.done_dir):
             r = read_json(p)
             recs[int(r["im_id"])] = r
+        for p in self.done_dir.glob(".*"):  # a marker's temporary file of a killed write
+            p.unlink(missing_ok=True)
         cams, gts, infos = {}, {}, {}
         for im, r in recs.items():
             sc = r["scene_camera"]
