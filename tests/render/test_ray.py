@@ -16,7 +16,7 @@ from texpose.render.spec import job_from_dict
 
 pytestmark = pytest.mark.blender
 if importlib.util.find_spec("ray") is None:
-    pytest.skip("Ray is installed by make test (pip install -e '.[dev]')", allow_module_level=True)
+    pytest.skip("Ray is installed by make test (pip install -e '.[dev,ray]')", allow_module_level=True)
 
 
 def _files(root: Path) -> dict[str, bytes]:

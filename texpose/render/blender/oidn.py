@@ -143,7 +143,8 @@ class Denoiser:
         H, W = color.shape[:2]
         if self._size != (H, W):
             self._setup(H, W)
-        if exact is not None and exact.any() and not exact.all():
+        split = exact is not None and exact.any() and not exact.all()
+        if split:
             keep = color.copy()
             color, albedo, normal = extend_surfaces(exact, color, albedo, normal)
         n = H * W * 12
@@ -154,7 +155,7 @@ class Denoiser:
         self._check("execute")
         out = np.empty((H, W, 3), np.float32)
         self.lib.oidnReadBuffer(self._bufs[b"output"], 0, n, out.ctypes.data)
-        if exact is not None and exact.any() and not exact.all():
+        if split:
             out[exact] = keep[exact][..., :3]
         return out
 
