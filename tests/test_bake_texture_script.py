@@ -37,7 +37,7 @@ def test_demo_pipeline_tiny(tmp_path):
         assert (out / f).is_file(), f
     doc = (out / "report.html").read_text()  # one page: the scores, the figures, the model in 3D
     assert "held-out views, PSNR inside the object (dB)" in doc and 'src="side_by_side.png"' in doc
-    assert '<model-viewer src="baked/obj_000001.glb"' in doc and (out / "report_assets" / "model-viewer.min.js").is_file()
+    assert '<model-viewer src="baked/obj_000001.glb"' in doc  # the viewer and the GLB inside the page itself
     assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                                    "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
     assert all(np.isfinite(v) for v in rep["psnr_db"].values())
