@@ -20,8 +20,8 @@ every object's (a) is that model restricted to the object, and no loop pretrains
 (b), (c) and (d) share the pretrained model of (b) (``pose_model``), so every method starts from
 the same f_theta and sees the same jittered GT boxes. Every run is cached (a rerun skips what is
 done). Prints markdown tables: ADD(-S), proj-2D and 5cm5deg recall of (a)-(d) with the paper's
-LM-O numbers (FACTS.md), the gain of (b) over (a), the median rotation error and depth ratio
-z_pred / z_gt, and the wall time of each stage; writes
+LM-O numbers (TexPose, Chen et al., CVPR 2023: its Occluded LINEMOD results), the gain of (b)
+over (a), the median rotation error and depth ratio z_pred / z_gt, and the wall time of each stage; writes
 OUT/summary.json (later calls with the same settings add their objects and methods to it) and
 OUT/recall_obj_KK.png (ADD(-S) recall curves of (a)-(d)). With the loop's ``depth_calibration``
 (default), (a) and every method also appear with their label-free depth factor ("+ depth cal",
@@ -44,7 +44,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 
-# ADD(-S) recall (%) on LM-O from the paper (FACTS.md): synthetic-only GDR-Net -> TexPose
+# ADD(-S) recall (%, 0.1 x diameter) on LM-O from the paper (TexPose, Chen et al., CVPR 2023, its
+# Occluded LINEMOD table): GDR-Net trained on synthetic data only -> TexPose self-supervised
 PAPER = {1: (44.0, 60.5), 5: (83.9, 93.4), 6: (49.1, 56.1), 8: (88.5, 92.5), 9: (15.0, 55.5),
          10: (33.9, 46.0), 11: (75.0, 82.8), 12: (34.0, 46.5)}
 PAPER_MEAN = (52.9, 66.7)

@@ -64,8 +64,9 @@ def psnr_ssim(pred: np.ndarray, real: np.ndarray, vis: np.ndarray) -> tuple[floa
 
 
 def naive_vertex_average(mesh: Mesh, caster: MeshRaycaster, views: list[dict]) -> Mesh:
-    """FACTS' baseline: average the pixel colours each vertex sees (z-buffer visibility,
-    inside the visible mask) over the training photos at their (noisy) poses."""
+    """The naive multi-view baseline: average the pixel colours each vertex sees (z-buffer visibility,
+    inside the visible mask) over the training photos at their (noisy) poses. A learned texture that
+    does not beat this simple projection is not worth its cost, hence its place in the benchmark."""
     acc = np.zeros((len(mesh.vertices), 3))
     cnt = np.zeros(len(mesh.vertices))
     for v in views:

@@ -10,7 +10,8 @@ import networkx as nx
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "texpose"
-# data flows up this list (DESIGN.md): a module may import its own package and lower layers only
+# data flows up this list: a module may import its own package and lower layers only, so that the
+# lower layers (geometry, data) stay usable without torch or Blender and no import cycle can form
 LAYERS = [("geometry",), ("data",), ("runinfo", "config"), ("render", "eval", "report"), ("texture", "pose"), ("bake",),
           ("pipeline",), ("cli",)]
 RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}

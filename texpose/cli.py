@@ -12,6 +12,7 @@ from .pose.cli import add_pose_parsers
 from .pose.detector.cli import add_detector_parsers
 from .render.cli import add_render_parser
 from .texture.cli import add_learn_texture_parser
+from .config import check_out, os_error_message, user_paths  # noqa: F401  (os_error_message: tests import it here)
 
 # in the order of the pipeline; each adds its subcommands (explicit imports: a missing module fails loudly)
 PARSERS = (add_gt_masks_parser, add_render_parser, add_learn_texture_parser, add_detector_parsers, add_pose_parsers,
@@ -40,9 +41,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.print_help()
         return 2
     try:
+        check_out(args.command, getattr(args, "out", None))
         return int(args.func(args) or 0)
-    except (DataError, MeshError, BakeError, RenderError, DeviceError, FileNotFoundError) as e:  # named, expected failures
+    except (DataError, MeshError, BakeError, RenderError, DeviceError) as e:  # named, expected failures
         print(f"texpose {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # a path that cannot be read or written: name it, without a traceback
+        if e.filename is None and e.filename2 is None and not isinstance(e, FileNotFoundError):
+            raise  # not about a file (the messages of our own FileNotFoundErrors name theirs)
+        print(f"texpose {args.command}: error: {os_error_message(e, user_paths(ap, args))}", file=sys.stderr)
         return 1
 
 

@@ -8,21 +8,34 @@ Every stage's options are a dataclass (``PoseTrainConfig``, ``TextureConfig``, `
   elsewhere in the tree, where it lives (``pose.samples: ... samples is a key of render``);
 * a value of the wrong type fails with the expected type (``render.samples: expected an
   integer (got 'many')``); ints are accepted for floats, never bools for numbers;
-* ``reserved`` keys (set by the run, e.g. a sub-config's ``seed``) fail with the reason.
+* ``reserved`` keys (set by the run, e.g. a sub-config's ``seed``) fail with the reason;
+* NaN and infinite numbers fail (``--set pose.minutes=NaN`` would otherwise pass every ``<`` /
+  ``>`` check and start the run), unless the field's metadata has ``ALLOW_NON_FINITE: True``.
 
 Dotted keys (``render.samples: 64``, ``--set render.samples=64``) are the same as nesting.
+
+Seeds: every random stream of a run derives from its one ``seed`` by :func:`derive_seed` /
+:func:`seed_sequence` (a ``numpy.random.SeedSequence`` with a named spawn key).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
+import os
 import types
 import typing
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .data.io import DataError, parse_id_list
+
+#: dataclass field metadata key: ``field(default=math.inf, metadata={ALLOW_NON_FINITE: True})`` lets
+#: a config key take NaN / inf (no key needs it today)
+ALLOW_NON_FINITE = "allow_non_finite"
 
 
 class ConfigError(DataError):
@@ -179,6 +192,15 @@ def coerce(hint, v, key: str, ctx: "_Ctx"):
     return _atom(hint, v)
 
 
+def _finite(v) -> bool:
+    """No NaN or infinity in ``v`` (a number, or a list / tuple of them)."""
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, (list, tuple)):
+        return all(_finite(x) for x in v)
+    return True
+
+
 def _tuple_name(args) -> str:
     if len(args) == 2 and args[0] == args[1]:
         kind = {int: " of integers", float: ""}.get(args[0], "")
@@ -226,6 +248,8 @@ def _check(cls, d: dict, prefix: str, ctx: _Ctx) -> dict[str, Any]:
             raise
         except (TypeError, DataError) as e:
             raise ConfigError(f"{ctx.where}: {key}: {e} (got {v!r})") from None
+        if not (fields[k].metadata.get(ALLOW_NON_FINITE) or _finite(val)):
+            raise ConfigError(f"{ctx.where}: {key}: NaN and infinite values are not allowed (got {v!r})")
         if key in ctx.paths and isinstance(val, str) and ctx.base is not None:
             p = Path(val).expanduser()
             val = str(p if p.is_absolute() else ctx.base / p)
@@ -313,7 +337,85 @@ def load_mapping(path: str | Path, what: str = "config") -> dict:
     return d
 
 
+# ---------------------------------------------------------------- seeds
+def seed_sequence(seed: int, *key: str | int) -> np.random.SeedSequence:
+    """The stream named ``key`` of a run's ``seed``: ``seed_sequence(seed, "render", loop, oid)``.
+
+    Names come first, then ids. Distinct keys give independent streams (numpy's spawn keys), where
+    sums such as ``seed + 500 + oid`` and ``seed + 1000 * loop + oid`` overlap once an id reaches the
+    offset. A name enters as the integer of its UTF-8 bytes: stable across processes and versions
+    (Python's ``hash`` of a string is not)."""
+    parts = tuple(int.from_bytes(k.encode(), "little") if isinstance(k, str) else int(k) for k in key)
+    if int(seed) < 0 or any(p < 0 for p in parts):
+        raise ValueError(f"seeds and ids must be >= 0, got seed {seed} and key {key}")
+    return np.random.SeedSequence(int(seed), spawn_key=parts)
+
+
+def derive_seed(seed: int, *key: str | int) -> int:
+    """An integer seed of the stream ``key`` (see :func:`seed_sequence`) for whatever takes an int
+    (a render job's seed, Cycles' sampling seed): 31 bits, so valid for numpy, torch and Blender."""
+    return int(seed_sequence(seed, *key).generate_state(1, np.uint32)[0] >> 1)
+
+
 # ---------------------------------------------------------------- command lines
+# subcommands whose --out is a file (a JSON to write); every other --out is a folder
+OUT_IS_FILE = ("detect", "eval", "eval-detections")
+
+
+def check_out(command: str, out: str | None) -> None:
+    """Refuse an --out that cannot be written before any work is done (a training run would
+    otherwise fail only when it saves): a folder given as an existing file, or the reverse."""
+    if out is None:
+        return
+    p = Path(out)
+    blocker = next((q for q in (p.parent, *p.parent.parents) if q.exists() and not q.is_dir()), None)
+    if blocker is not None:
+        raise DataError(f"--out {out}: {blocker} is a file, not a folder")
+    if command in OUT_IS_FILE:
+        if p.is_dir():
+            raise DataError(f"--out {out}: is a folder; give the path of the file to write")
+    elif p.exists() and not p.is_dir():
+        raise DataError(f"--out {out}: is an existing file, not a folder; give a folder (it is created)")
+
+
+def user_paths(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list[tuple[str, str]]:
+    """(option, value) of every string argument of the subcommand (the paths among them)."""
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    out = []
+    for a in sub.choices[args.command]._actions:
+        v = getattr(args, a.dest, None)
+        for x in (v if isinstance(v, (list, tuple)) else [v]):
+            if isinstance(x, str) and x:
+                out.append((a.option_strings[-1] if a.option_strings else a.dest.upper(), x))
+    return out
+
+
+def os_error_message(e: OSError, given: list[tuple[str, str]]) -> str:
+    """One line for an OSError: the argument whose path it is (the path itself, else the argument
+    whose folder holds the failing path, else the one below it), the reason and the failing path."""
+    names = [str(n) for n in (e.filename2, e.filename) if n is not None]
+    reason = e.strerror or str(e)
+    best = None
+    for option, value in given:
+        v = os.path.abspath(value)
+        for n in names:
+            a = os.path.abspath(n)
+            if a == v:
+                rank = (0, 0)
+            elif a.startswith(v.rstrip(os.sep) + os.sep):  # inside the argument's folder: the deepest one
+                rank = (1, -len(v))
+            elif v.startswith(a.rstrip(os.sep) + os.sep):  # a folder on the way to the argument's path
+                rank = (2, len(v))
+            else:
+                continue
+            if best is None or rank < best[0]:
+                best = (rank, option, value, n)
+    if best is not None:
+        rank, option, value, n = best
+        return f"{option} {value}: {reason}" + ("" if rank[0] == 0 else f" ({n})")
+    return f"{names[-1]}: {reason}" if names else reason
+
+
 def hidden_alias(p: argparse.ArgumentParser, old: str, new: str, **kw) -> None:
     """Accept ``old`` (an earlier spelling) as ``new`` without listing it in ``--help``."""
     dest = new.lstrip("-").replace("-", "_")

@@ -48,7 +48,7 @@ def test_cache_reuses_atlas(sphere, tmp_path):
 
 
 def test_real_xatlas_segfault_is_survived_and_retried():
-    """xatlas 0.0.11 segfaults on this 82k-face icosphere (FACTS; it does here, every
+    """xatlas 0.0.11 segfaults on this 82k-face icosphere (seen on this project's machines: every
     time, with or without normals or bounded charts); a retry with a 1e-4 jitter passes."""
     tm = trimesh.creation.icosphere(subdivisions=6, radius=50.0)
     mesh = Mesh(np.asarray(tm.vertices), np.asarray(tm.faces), np.asarray(tm.vertex_normals))

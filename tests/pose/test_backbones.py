@@ -24,7 +24,7 @@ def test_lite0_classifier_uses_every_tensor_of_the_file():
 
 def test_lite0_recognises_a_real_drill(lmo_scene):
     """The weights are genuine ImageNet weights: on crops of LM-O's driller photos the classifier
-    ranks "power drill" in its top 5 (FACTS: 14 of 15 crops)."""
+    ranks "power drill" in its top 5 (14 of 15 such crops when this was measured)."""
     import cv2
 
     m = load_lite0_imagenet(EfficientNetLite(classifier=True)).eval()

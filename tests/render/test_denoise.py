@@ -121,15 +121,21 @@ def test_denoised_render_keeps_exact_labels(tiny_job, lmo_root):
     for sub, name in (("mask_visib", "000000_000000.png"), ("depth", "000000.png"), ("mask", "000001_000000.png")):
         a, b = read_image(outs["none"] / sub / name), read_image(outs["oidn"] / sub / name)
         assert np.array_equal(a, b), sub
-    a = read_image(outs["none"] / "rgb" / "000000.png").astype(float)
-    b = read_image(outs["oidn"] / "rgb" / "000000.png").astype(float)
-    m = read_image(outs["none"] / "mask_visib" / "000000_000000.png") > 0
-    world = read_image(outs["none"] / "depth" / "000000.png") == 0  # no surface: the HDRI through the pixel centre
-    assert world.any() and not np.array_equal(a[world], b[world])  # denoise_world auto, world seen: filtered
-    # 2 spp grain: the denoised object is smoother (less high-frequency energy) but the same colour
-    hf = lambda im: np.abs(np.diff(im, axis=1))[m[:, 1:] & m[:, :-1]].mean()  # noqa: E731
-    assert hf(b) < 0.7 * hf(a), (hf(a), hf(b))
-    assert abs(a[m].mean() - b[m].mean()) < 12
+    # 2 spp grain: the denoised object is smoother (less high-frequency energy) but the same colour; over
+    # both frames, so that one frame's noise pattern (its Cycles seed) does not decide
+    hf_a, hf_b = [], []
+    for f in ("000000", "000001"):
+        a = read_image(outs["none"] / "rgb" / f"{f}.png").astype(float)
+        b = read_image(outs["oidn"] / "rgb" / f"{f}.png").astype(float)
+        m = read_image(outs["none"] / "mask_visib" / f"{f}_000000.png") > 0
+        world = read_image(outs["none"] / "depth" / f"{f}.png") == 0  # no surface: the HDRI through the pixel centre
+        assert world.any() and not np.array_equal(a[world], b[world])  # denoise_world auto, world seen: filtered
+        pair = m[:, 1:] & m[:, :-1]
+        hf_a.append(np.abs(np.diff(a, axis=1))[pair].sum())
+        hf_b.append(np.abs(np.diff(b, axis=1))[pair].sum())
+        assert abs(a[m].mean() - b[m].mean()) < 12
+    print(f"high-frequency energy in the objects: {sum(hf_a):.0f} -> {sum(hf_b):.0f} denoised")
+    assert sum(hf_b) < 0.7 * sum(hf_a), (hf_a, hf_b)
 
 
 @pytest.mark.blender

@@ -138,7 +138,7 @@ def test_killed_runner_leaves_no_blender_and_resumes(tiny_job, lmo_root, tmp_pat
 def test_finalize_ignores_a_killed_marker_write(tmp_path):
     """A kill during a done marker's atomic write leaves its hidden temporary file (complete or not): it is no
     frame, is not counted, and finalize removes it (as the other folders' temporary files)."""
-    from texpose.render.jobfiles import _count_done
+    from texpose.render.jobfiles import count_done
     from texpose.render.spec import RenderSettings
     from texpose.render.writer import ChunkWriter, done_markers
 
@@ -148,6 +148,6 @@ def test_finalize_ignores_a_killed_marker_write(tmp_path):
     (w.dir / "rgb" / "000003.png").write_bytes(b"")  # the frame's image, renamed before the kill
     assert done_markers(w.done_dir) == []
     job = job_from_dict({"objects": [{"path": "m.ply", "obj_id": 1}], "out_dir": str(tmp_path)})
-    assert _count_done(job) == 0
+    assert count_done(job) == 0
     assert w.finalize() == 0
     assert not list(w.done_dir.iterdir()) and not list((w.dir / "rgb").iterdir())

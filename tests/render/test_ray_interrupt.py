@@ -48,7 +48,9 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
             for f in (chunk / sub).glob("*") if (chunk / sub).is_dir() else []:
                 assert f.name.split(".")[0].split("_")[0] in done, f
     time.sleep(2)
-    left = subprocess.run(["pgrep", "-f", "texpose_ray_shard"], capture_output=True, text=True).stdout.split()
+    # a task's worker reads its job from the task's scratch folder (texpose_ray_pid<pid>_...)
+    left = subprocess.run(["pgrep", "-f", "blender.worker .*texpose_ray_pid"], capture_output=True,
+                          text=True).stdout.split()
     assert not left, "Blender workers left running"
     assert len(list(out.glob("train_pbr/*/.done/*.json"))) < 60
     run_job(job_from_dict(d).validate(), progress=False)  # resumes to the whole job

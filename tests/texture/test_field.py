@@ -79,7 +79,9 @@ def test_query_static_api_and_checkpoint(tmp_path):
     assert np.allclose(fld2.query_static(pts, dirs, lighting=2), fld.query_static(pts, dirs, lighting=2))
     with pytest.raises(ValueError, match="points_m and view_dirs_m"):
         fld.query_static(pts, dirs[:3])
-    with pytest.raises(FileNotFoundError):
+    from texpose.data.io import DataError
+
+    with pytest.raises(DataError, match="missing.pt: texture checkpoint not found"):
         load_texture_field(tmp_path / "missing.pt")
     bad = tmp_path / "bad.pt"
     torch.save({"x": 1}, bad)

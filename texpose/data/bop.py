@@ -227,11 +227,19 @@ def read_models_info(path: str | Path) -> dict[int, ModelInfo]:
             sd = [np.asarray(s, dtype=np.float64).reshape(4, 4) for s in r.get("symmetries_discrete", [])]
             sc = [(np.asarray(s["axis"], dtype=np.float64), np.asarray(s["offset"], dtype=np.float64))
                   for s in r.get("symmetries_continuous", [])]
-            out[oid] = ModelInfo(oid, float(r["diameter"]),
-                                 np.array([r["min_x"], r["min_y"], r["min_z"]], dtype=np.float64),
-                                 np.array([r["size_x"], r["size_y"], r["size_z"]], dtype=np.float64), sd, sc)
+            info = ModelInfo(oid, float(r["diameter"]),
+                             np.array([r["min_x"], r["min_y"], r["min_z"]], dtype=np.float64),
+                             np.array([r["size_x"], r["size_y"], r["size_z"]], dtype=np.float64), sd, sc)
         except (KeyError, ValueError, TypeError) as e:
             raise DataError(f"{path}: object {oid}: bad entry ({e})") from None
+        # every ADD(-S) threshold is a fraction of the diameter: 0, negative or NaN would score
+        # exact poses 0 % (or anything 100 %) without a word
+        if not (np.isfinite(info.diameter) and info.diameter > 0):
+            raise DataError(f"{path}: object {oid}: diameter {info.diameter} is not a positive number (mm)")
+        if not (np.isfinite(info.min_xyz).all() and np.isfinite(info.size_xyz).all() and (info.size_xyz >= 0).all()):
+            raise DataError(f"{path}: object {oid}: min_x/y/z and size_x/y/z must be finite, sizes >= 0 "
+                            f"(got min {info.min_xyz.tolist()}, size {info.size_xyz.tolist()})")
+        out[oid] = info
     return out
 
 

@@ -3,6 +3,7 @@ category_id (or obj_id), bbox [x, y, w, h] in pixels, score, time}."""
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,11 +41,15 @@ def read_detections(path: str | Path) -> list[Detection]:
             im = r["image_id"] if "image_id" in r else r["im_id"]
             obj = r["category_id"] if "category_id" in r else r["obj_id"]
             bbox = [float(x) for x in r["bbox"]]
+            score = float(r.get("score", 1.0))
             if len(bbox) != 4:
                 raise ValueError("bbox needs 4 values [x, y, w, h]")
+            # as the results reader: NaN passes every comparison below and then scores as a miss
+            if not (math.isfinite(score) and all(math.isfinite(x) for x in bbox)):
+                raise ValueError(f"NaN or infinite value in bbox {bbox} or score {score}")
             if bbox[2] <= 0 or bbox[3] <= 0:
                 raise ValueError(f"bbox {bbox} has no area")
-            out.append(Detection(int(r.get("scene_id", 0)), int(im), int(obj), bbox, float(r.get("score", 1.0)),
+            out.append(Detection(int(r.get("scene_id", 0)), int(im), int(obj), bbox, score,
                                  float(r.get("time", -1.0))))
         except (KeyError, TypeError, ValueError) as e:
             raise DataError(f"{path}: detection {i}: {e}") from None

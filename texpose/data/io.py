@@ -33,6 +33,19 @@ def parse_id_list(text: str | None) -> list[int] | None:
         raise DataError(f"{text!r}: expected comma-separated integer ids or a file of them") from None
 
 
+def ensure_dir(path: str | Path) -> Path:
+    """``mkdir -p path``; a file where a folder has to be raises :class:`DataError` naming that file
+    (say an output folder given as the path of an existing file)."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((q for q in (path, *path.parents) if q.exists() and not q.is_dir()), path)
+        need = "" if blocker == path else f" (needed for {path})"
+        raise DataError(f"{blocker}: is a file, not a folder{need}") from None
+    return path
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the same folder; rename it onto ``path`` on success.
@@ -40,7 +53,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     The suffix is kept so writers that dispatch on the extension still work.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    ensure_dir(path.parent)
+    if path.is_dir():  # os.replace would fail at the end, naming the temporary file instead
+        raise DataError(f"{path}: is a folder; a file of this name is to be written")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp)
@@ -57,8 +72,9 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 def write_text(path: str | Path, text: str) -> None:
+    """Atomic UTF-8 text write (UTF-8 whatever the locale: pages and configs are read back as UTF-8)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
 
 
 def write_bytes(path: str | Path, data: bytes) -> None:

@@ -12,7 +12,9 @@ from ..data.io import DataError, parse_id_list, write_image, write_json
 def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="ADD(-S), proj-2D, 5cm5deg and AUC of a BOP results CSV",
                        description="Evaluate pose estimates against a BOP dataset's ground truth. "
-                                   "Missing estimates count as failures.")
+                                   "Missing estimates count as failures. Estimates that cannot be scored (an "
+                                   "unknown object, an image without ground truth, an object its image does not "
+                                   "show) are named in a warning; a file of only those is an error.")
     p.add_argument("--dataset", required=True, help="BOP dataset root (models/, models_eval/, SPLIT/SCENE/)")
     p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
     p.add_argument("--split", default="test")
@@ -64,7 +66,8 @@ def run_eval_detections(args) -> int:
 
     ds = BopDataset(args.dataset)
     ev = evaluate_detections(read_detections(args.detections), ds, args.split, args.scene_id,
-                             parse_id_list(args.obj_ids), args.min_visib, parse_id_list(args.images))
+                             parse_id_list(args.obj_ids), args.min_visib, parse_id_list(args.images),
+                             source=str(args.detections))
     print(detection_table(ev))
     if args.out:
         write_json(args.out, {**ev, "detections": str(args.detections), "dataset": str(args.dataset),
@@ -81,7 +84,7 @@ def run_eval(args) -> int:
     ests = read_results(args.results)
     cfg = EvalConfig(split=args.split, scene_ids=args.scene_id, im_ids=parse_id_list(args.images),
                      obj_ids=parse_id_list(args.obj_ids), symmetric=parse_id_list(args.symmetric), bop19=args.bop19)
-    rep = evaluate(ds, ests, cfg)
+    rep = evaluate(ds, ests, cfg, source=str(args.results))  # a file where nothing can be scored fails here
     print(rep.table())
     extra = {}
     if args.bop19:

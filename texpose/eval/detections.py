@@ -5,16 +5,22 @@ Targets: the (image, object) pairs of ``test_targets_bop19.json`` when the datas
 of other pairs are not scored), else every image with ground truth; GT instances with ``visib_fract`` < ``min_visib`` (0.1) are "ignored": a
 detection matched to one is neither a hit nor a false positive, and they are not counted in the
 recall. Matching per image greedily in descending score, each detection to the unmatched GT box of
-highest IoU (non-ignored first). AP: COCO's 101-point interpolated precision.
+highest IoU (non-ignored first). AP: COCO's 101-point interpolated precision. Detections of a
+``category_id`` the dataset does not know (no model, models_info entry or GT instance) are named in
+a warning: they cannot be scored.
 """
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
 
 import numpy as np
 
 from ..data.bop import BopDataset
 from ..data.detections import Detection
+from .models import known_objects
+
+log = logging.getLogger(__name__)
 
 IOUS = np.round(np.arange(0.5, 0.951, 0.05), 2)
 
@@ -62,10 +68,10 @@ def average_precision(scores: np.ndarray, hits: np.ndarray, n_gt: int) -> float:
 
 def evaluate_detections(dets: list[Detection], dataset: BopDataset, split: str = "test",
                         scene_ids: list[int] | None = None, obj_ids: list[int] | None = None,
-                        min_visib: float = 0.1, im_ids: list[int] | None = None) -> dict:
+                        min_visib: float = 0.1, im_ids: list[int] | None = None, source: str = "detections") -> dict:
     """{"per_object": {obj: {ap, ap50, ap75, recall50, n_gt, n_detections}}, "mean": {...}, ...} over the
     target images of the scenes (default: those of the detections), or only ``im_ids``; a target
-    image without a detection of its object counts as missed."""
+    image without a detection of its object counts as missed. ``source`` names the detections in warnings."""
     targets = None
     if (dataset.root / "test_targets_bop19.json").is_file() and split == "test":
         targets = {(t.scene_id, t.im_id, t.obj_id) for t in dataset.targets()}
@@ -74,8 +80,10 @@ def evaluate_detections(dets: list[Detection], dataset: BopDataset, split: str =
     for d in dets:
         by_image[(d.scene_id, d.im_id, d.obj_id)].append(d)
     gts: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+    annotated: set[int] = set()
     for sid in scene_ids:
         scene = dataset.scene(sid, split)
+        annotated |= {g.obj_id for gl in scene.gt.values() for g in gl}
         for im, gl in scene.gt.items():
             if im_ids is not None and im not in im_ids:
                 continue
@@ -87,6 +95,11 @@ def evaluate_detections(dets: list[Detection], dataset: BopDataset, split: str =
                 gts[(sid, im, oid)] = (np.array([infos[k].bbox_obj for k in sel], float).reshape(-1, 4),
                                        np.array([infos[k].visib_fract < min_visib for k in sel], bool))
     images = {(s, i) for s, i, _ in gts}
+    known = known_objects(dataset) | annotated
+    unknown = [d for d in dets if d.scene_id in scene_ids and d.obj_id not in known]
+    if unknown:
+        log.warning("%s: %d detections of unknown category_id(s) %s are not scored (the dataset's objects: %s)",
+                    source, len(unknown), sorted({d.obj_id for d in unknown}), sorted(known))
     objs = obj_ids or sorted({o for _, _, o in gts})
     per = {}
     for oid in objs:

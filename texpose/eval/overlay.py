@@ -19,20 +19,6 @@ def draw_outline(img: np.ndarray, mask: np.ndarray, color: tuple[int, int, int],
     return img
 
 
-def draw_axes(img: np.ndarray, T_m2c: np.ndarray, cam_K: np.ndarray, length_mm: float,
-              thickness: int = 2) -> np.ndarray:
-    """Model x (red), y (green), z (blue) axes at pose T_m2c."""
-    from ..geometry.camera import project_model
-
-    pts = np.array([[0, 0, 0], [length_mm, 0, 0], [0, length_mm, 0], [0, 0, length_mm]], dtype=np.float64)
-    if (pts @ T_m2c[:3, :3].T + T_m2c[:3, 3])[:, 2].min() <= 0:
-        return img
-    uv = np.round(project_model(pts, T_m2c, cam_K)).astype(int)
-    for k, c in zip((1, 2, 3), ((255, 0, 0), (0, 255, 0), (0, 0, 255))):
-        cv2.line(img, tuple(uv[0]), tuple(uv[k]), c, thickness, lineType=cv2.LINE_AA)
-    return img
-
-
 def pose_overlay(rgb: np.ndarray, cam_K: np.ndarray, items: list[tuple[MeshRaycaster, np.ndarray, tuple]],
                  thickness: int = 2) -> np.ndarray:
     """Outlines for each (caster, T_m2c, colour) on a copy of the image."""

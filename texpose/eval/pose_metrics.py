@@ -91,11 +91,6 @@ def re_te(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return re, te
 
 
-def symmetric_min(errors_per_sym: np.ndarray) -> np.ndarray:
-    """(S, P) -> (P,) minimum over symmetry-equivalent GT poses."""
-    return np.min(errors_per_sym, axis=0)
-
-
 def recall(errors: np.ndarray, threshold: float | np.ndarray) -> float:
     """Fraction of errors strictly below the threshold (NaN / inf count as failures)."""
     e = np.asarray(errors, dtype=np.float64)

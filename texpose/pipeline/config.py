@@ -52,7 +52,8 @@ import dataclasses
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..bake.bake import BakeConfig
+from ..bake.bake import EXPORT_FORMATS, BakeConfig
+from ..bake.export import GLB_FRAMES
 from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
 from ..pose.config import PoseTrainConfig, pose_recipe
 from ..pose.detector.config import DetectConfig, DetectorTrainConfig
@@ -63,6 +64,13 @@ from .refine import RefineConfig
 SCHEMES = ("texpose", "pseudo", "gt")
 BOXES = ("detector", "gt-jitter")
 POSE_MODES = ("pnp", "head", "hybrid")
+RENDER_POSES = ("refined", "labels")
+# the choices the texture field and the bake check when they are built (texpose.texture.field,
+# texpose.bake.bake): checked here too, so that a typo fails before hours of pretraining
+TEXTURE_ENCODINGS = ("pe", "hashgrid", "pe+hashgrid")
+STATIC_COLOURS = ("volume", "surface")
+BAKE_UNSEEN = ("cad", "nearest")
+BAKE_SUPERSAMPLE_MODES = ("full", "edges")
 
 
 @dataclass
@@ -95,8 +103,8 @@ class RenderStageConfig(RenderSettings):
     occluders: tuple[int, int] = (0, 2)   # random primitives in front of the object per frame (LM-O occlusion)
     emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (it holds real shading)
     rot_deg: float = default_of(PoseSource, "rot_deg")  # perturbation of the matched predicted poses
-    # where the matched poses come from: 'refined' (the texture stage's poses_refined.json when it
-    # refined them) or 'labels' (the predicted poses as they are)
+    # where the matched poses come from (RENDER_POSES): 'refined' (the texture stage's
+    # poses_refined.json when it refined them) or 'labels' (the predicted poses as they are)
     poses: str = "refined"
     lateral_mm: float = default_of(PoseSource, "lateral_mm")
     depth_frac: float = default_of(PoseSource, "depth_frac")
@@ -215,7 +223,10 @@ class SelfSupConfig:
 
 
 def _errors(c: SelfSupConfig) -> list[str]:
+    """Every problem of the config that a stage would otherwise find only when it runs (hours in)."""
     errs = []
+    if c.seed < 0:  # numpy's SeedSequence, which every stream derives from (texpose.config.derive_seed)
+        errs.append(f"seed: must be >= 0, got {c.seed}")
     if c.scheme not in SCHEMES:
         errs.append(f"scheme: {c.scheme!r} not in {SCHEMES}")
     if not c.obj_ids:
@@ -256,6 +267,8 @@ def _errors(c: SelfSupConfig) -> list[str]:
         errs.append(f"render.occluders: need 0 <= lo <= hi <= 8, got {list(r.occluders)}")
     if not 0.0 <= r.emission[0] <= r.emission[1] <= 1.0:
         errs.append(f"render.emission: need 0 <= lo <= hi <= 1, got {list(r.emission)}")
+    if r.poses not in RENDER_POSES:
+        errs.append(f"render.poses: {r.poses!r} not in {', '.join(RENDER_POSES)}")
     try:  # Cycles settings, crops and recipe as a render job checks them, before any work
         JobSpec(objects=[ObjectSpec("model.ply", 1)], out_dir=".", crop=r.crop, render=r.settings(),
                 recipe=RecipeSpec(name=r.recipe, images=r.backgrounds)).validate(check_files=False)
@@ -265,6 +278,44 @@ def _errors(c: SelfSupConfig) -> list[str]:
             errs.append(msg if msg.startswith("render.") else f"render.{msg}")
     if c.eval.calibration_min_images < 1:
         errs.append(f"eval.calibration_min_images: must be >= 1, got {c.eval.calibration_min_images}")
+    return errs + _texture_errors(c.texture) + _bake_errors(c.bake)
+
+
+def _texture_errors(t: LearnConfig) -> list[str]:
+    """What the texture field and trainer check when stage (3) builds them."""
+    errs = []
+    for key, enc, col in (("texture.pretrain.field", t.pretrain.field.texture_encoding, t.pretrain.field.static_colour),
+                          ("texture.train", t.train.texture_encoding, t.train.static_colour)):
+        if enc not in TEXTURE_ENCODINGS:
+            errs.append(f"{key}.texture_encoding: {enc!r} not in {', '.join(TEXTURE_ENCODINGS)}")
+        if col not in STATIC_COLOURS:
+            errs.append(f"{key}.static_colour: {col!r} not in {', '.join(STATIC_COLOURS)}")
+    w = t.train.vgg19_weights
+    if t.train.use_reg and w is not None and not Path(w).is_file():
+        errs.append(f"texture.train.vgg19_weights: {w}: file not found")
+    return errs
+
+
+def _bake_errors(b: BakeConfig) -> list[str]:
+    """What the bake and its export check when stage (3) bakes (texpose.bake.bake, texpose.bake.export)."""
+    errs = []
+    if b.unseen not in BAKE_UNSEEN:
+        errs.append(f"bake.unseen: {b.unseen!r} not in {', '.join(BAKE_UNSEEN)}")
+    if b.supersample_mode not in BAKE_SUPERSAMPLE_MODES:
+        errs.append(f"bake.supersample_mode: {b.supersample_mode!r} not in {', '.join(BAKE_SUPERSAMPLE_MODES)}")
+    unknown = sorted(set(b.formats) - set(EXPORT_FORMATS))
+    if unknown:
+        errs.append(f"bake.formats: unknown {unknown}; valid: {', '.join(EXPORT_FORMATS)}")
+    if "ply" not in b.formats:  # stage (3) scores and stage (4) renders OUT/obj_XXXXXX.ply
+        errs.append(f"bake.formats: the loop needs 'ply' (the baked BOP model it renders), got {list(b.formats)}")
+    if b.glb_frame not in GLB_FRAMES:
+        errs.append(f"bake.glb_frame: {b.glb_frame!r} not in {', '.join(GLB_FRAMES)}")
+    if b.resolution is not None and b.resolution < 1:
+        errs.append(f"bake.resolution: must be >= 1 (or null: from the views), got {b.resolution}")
+    if b.supersample < 1:
+        errs.append(f"bake.supersample: must be >= 1, got {b.supersample}")
+    if b.padding < 0:
+        errs.append(f"bake.padding: must be >= 0, got {b.padding}")
     return errs
 
 

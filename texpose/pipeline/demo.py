@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bake.bake import BakeConfig
+from ..config import seed_sequence
 from ..data.bop import BopDataset, GTPose, write_scene_gt
 from ..data.demo_object import OBJ_ID, write_demo_object
 from ..data.io import write_image, write_json
@@ -97,7 +98,8 @@ def make_photos(cfg: DemoConfig, out: Path):
     scene = bop.scene(bop.scene_ids("test")[0], "test")
     ims = scene.image_ids
     train, test = ims[:cfg.n_train], ims[cfg.n_train:]
-    rng = np.random.default_rng(cfg.seed + 1)  # a pose estimator's error: the learner only sees these poses
+    # a pose estimator's error (the learner only sees these poses), from its own named stream of the seed
+    rng = np.random.default_rng(seed_sequence(cfg.seed, "demo_pose_noise"))
     noisy = {im: [GTPose(g.obj_id, perturb_pose(g.T_m2c, rng, cfg.rot_deg, cfg.lateral_mm, cfg.depth_frac))
                   for g in scene.gt[im]] for im in train}
     write_scene_gt(out / "initial_poses.json", noisy)

@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..config import ConfigError
+from ..config import derive_seed
 from ..data.bop import BopDataset, GTPose, read_scene_gt, write_scene_gt
 from ..data.io import DataError, read_mask, write_image
 from ..data.results import PoseEstimate, read_results, write_results
@@ -128,14 +128,15 @@ def detect_images(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, d: Path) 
 def cad_render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, d: Path):
     """Blender views of the CAD model with its own colours for pretraining (the paper's synthetic
     data): random views over the upper hemisphere at the LM-O distances; camera, crops, recipe and
-    render settings as the loop's own renders (:func:`render_job`)."""
+    render settings as the loop's own renders (:func:`render_job`). Seeds: one named stream per
+    stage and object (:func:`~texpose.config.derive_seed`), never sums of the run's seed that overlap."""
     from ..render.spec import MaterialSpec, ObjectSpec, PoseSource, RandomViews
 
     lo = -10.0 if cfg.pose.views == "upper" else -89.0
     views = RandomViews(distance_mm=tuple(cfg.pose.depth_mm), elevation_deg=(lo, 89.0), inplane_deg=(-45.0, 45.0))
     return replace(render_job(cfg, ds, oid, str(ds.model_path(oid)), None, 0, d),
                    objects=[ObjectSpec(path=str(ds.model_path(oid)), obj_id=oid, material=MaterialSpec(kind="mesh"))],
-                   num_frames=cfg.render.cad_frames, seed=cfg.seed + 500 + oid,
+                   num_frames=cfg.render.cad_frames, seed=derive_seed(cfg.seed, "cad_render", oid),
                    pose=PoseSource(kind="random", random=views))
 
 
@@ -376,8 +377,8 @@ def render_job(cfg: SelfSupConfig, ds: BopDataset, oid: int, model: str, poses_c
                         f"(this dataset has a cam_K per image only)")
     return JobSpec(
         objects=[ObjectSpec(path=model, obj_id=oid, material=MaterialSpec(kind="texture", emission=tuple(r.emission)))],
-        out_dir=str(d / "bop"), num_frames=r.frames, seed=cfg.seed + 1000 * loop + oid, shards=1, workers=1,
-        split="train_pbr",
+        out_dir=str(d / "bop"), num_frames=r.frames, seed=derive_seed(cfg.seed, "render", loop, oid), shards=1,
+        workers=1, split="train_pbr",
         pose=PoseSource(kind="match", scene_gt=poses_csv, scene_camera=str(scene.path / "scene_camera.json"),
                         im_ids=ims, rot_deg=r.rot_deg, lateral_mm=r.lateral_mm, depth_frac=r.depth_frac),
         camera=CameraSpec(cam_K=cam.K.reshape(-1).tolist(), width=cam.width, height=cam.height),
@@ -397,8 +398,6 @@ def render(cfg: SelfSupConfig, job) -> dict:
 def textured_renders(run: Run, loop: int, oid: int, tex: Done, lab: Done) -> Done:
     """(4) N' Blender views of the baked model, poses matched to the labels (exact labels)."""
     cfg, name = run.cfg, f"loop{loop}/render/obj_{oid:06d}"
-    if cfg.render.poses not in ("refined", "labels"):
-        raise ConfigError(f"render.poses: {cfg.render.poses!r}, expected 'refined' or 'labels'")
     poses = lab.result["per_object"][str(oid)]["poses"]
     if cfg.render.poses == "refined" and tex.result.get("poses_refined"):
         poses = tex.result["poses_refined"]  # the texture stage's refined poses: the matched distribution
@@ -501,7 +500,7 @@ def evaluate(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, bx: dict, d: P
 
     def scored(ests: list[PoseEstimate], path: Path) -> dict:
         rep = score(ds, ests, EvalConfig(split=cfg.split, scene_ids=[cfg.scene_id], im_ids=list(cfg.test_images),
-                                         obj_ids=list(cfg.obj_ids), bop19=True))
+                                         obj_ids=list(cfg.obj_ids), bop19=True), str(path))
         curves = {str(k): [np.asarray(th).tolist(), np.asarray(r).tolist()] for k, (th, r) in rep.curves.items()}
         return {"results": str(path), "metrics": rep.to_json(), "curves": curves, "table": rep.table()}
 

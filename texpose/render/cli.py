@@ -139,12 +139,21 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     add_render_parser(sub)
     a = ap.parse_args(argv)
+    import sys
+
+    from ..config import check_out, os_error_message, user_paths
+
+    a.command = "render"
     try:
+        check_out("render", a.out)
         return a.func(a)
     except DataError as e:
-        import sys
-
         print(f"texpose render: error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # as the texpose command: the path the user gave, in one line
+        if e.filename is None and e.filename2 is None:
+            raise
+        print(f"texpose render: error: {os_error_message(e, user_paths(ap, a))}", file=sys.stderr)
         return 1
 
 

@@ -1,8 +1,11 @@
-"""Parsed models cached as .npz next to a job's outputs: parsing an ascii BOP PLY
-takes ~1 s per model here, and every shard process would otherwise repeat it."""
+"""Parsed models cached as .npz files: parsing an ascii BOP PLY takes ~1 s per model here, and every
+shard process would otherwise repeat it. The cache is shared by all jobs (:func:`mesh_cache_dir`:
+$TEXPOSE_CACHE/meshes, else ~/.cache/texpose/meshes; a job's OUT/.mesh_cache only where neither can be
+written); an entry is keyed by the model's path, size, mtime and units, so an edited model is parsed again."""
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +14,20 @@ from ..data.io import atomic_path
 from ..geometry.mesh import Mesh, load_mesh
 
 _FIELDS = ("vertices", "faces", "vertex_normals", "vertex_colors", "uv", "texture")
+
+
+def mesh_cache_dir(job) -> Path:
+    """The cache folder for ``job`` (a :class:`~texpose.render.spec.JobSpec`), absolute: the Blender
+    workers run in another folder than the job's process and must find the same entries."""
+    base = os.environ.get("TEXPOSE_CACHE") or str(Path.home() / ".cache" / "texpose")
+    d = Path(base).absolute() / "meshes"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        if os.access(d, os.W_OK):
+            return d
+    except OSError:
+        pass
+    return Path(job.out_path).absolute() / ".mesh_cache"
 
 
 def _key(path: Path, units: str) -> str:

@@ -101,22 +101,6 @@ def count_frames(job: JobSpec) -> int:
     return len(ids) if job.pose.kind == "list" else int(job.num_frames)
 
 
-def mesh_cache_dir(job: JobSpec) -> Path:
-    """Where parsed models are cached: $TEXPOSE_CACHE/meshes, else ~/.cache/texpose/meshes
-    (shared by jobs; entries are keyed by path, size and mtime), else OUT/.mesh_cache."""
-    import os
-
-    base = os.environ.get("TEXPOSE_CACHE") or str(Path.home() / ".cache" / "texpose")
-    d = Path(base) / "meshes"
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        if os.access(d, os.W_OK):
-            return d
-    except OSError:
-        pass
-    return Path(job.out_path) / ".mesh_cache"
-
-
 class Planner:
     """Turns a job and a frame index into a :class:`FramePlan` (no Blender)."""
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import subprocess
-import sys
 import tempfile
 import time
 from collections import Counter
@@ -28,8 +28,9 @@ from pathlib import Path
 
 from ..data.io import read_json, write_bytes, write_text
 from ..runinfo import write_run_info
-from .jobfiles import RenderError, _last_frame, _tail, prepare
-from .shards import chunk_dir, shard_frames
+from .jobfiles import (PACKAGE_PARENT, RAY_SCRATCH, RenderError, last_frame, log_tail, make_scratch, prepare,
+                       remove_scratch_of, remove_stale_scratch, worker_command, worker_env)
+from .shards import chunk_dir
 from .spec import JobSpec, job_from_dict
 from .writer import done_markers
 
@@ -46,8 +47,36 @@ def import_ray():
     return ray
 
 
+HEAD_HINT = ("start a head node there with `ray start --head` (it listens on port 6379 unless given --port), "
+             "or leave --ray-address out to render on a local Ray instance")
+PROBE_TIMEOUT_S = 5.0
+
+
+def check_address(address: str, timeout: float = PROBE_TIMEOUT_S) -> None:
+    """Raise :class:`RenderError` naming ``address`` unless something accepts TCP connections there.
+
+    ray.init retries an address where nothing listens for minutes, printing only its own reconnect lines;
+    a plain connect answers at once (refused) or within ``timeout`` (a host that does not answer).
+    'auto' (the cluster this machine runs or RAY_ADDRESS names) is left to Ray, which fails at once."""
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = hostport.rstrip("/").rpartition(":")
+    if not sep or not port.isdigit():
+        raise RenderError(f"--ray-address {address}: expected HOST:PORT of a Ray head node (e.g. 10.0.0.5:6379)"
+                          f"; {HEAD_HINT}")
+    host = host.strip("[]")  # [::1]:6379
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as e:
+        why = "no answer" if isinstance(e, TimeoutError) else (e.strerror or type(e).__name__)
+        raise RenderError(f"no Ray cluster at {address} ({why}); {HEAD_HINT}") from None
+
+
 def connect(address: str | None, num_cpus: int | None = None) -> bool:
-    """Join the cluster at ``address``, or start a loopback-only local instance; True if started here."""
+    """Join the cluster at ``address``, or start a loopback-only local instance; True if started here.
+    An address where no Ray head node answers raises :class:`RenderError` within seconds."""
     if address is None:
         # Ray replaces a 127.0.0.1 node IP by the machine's address unless "clusters" are off, which is what
         # a local instance needs: every server on the loopback interface
@@ -64,7 +93,11 @@ def connect(address: str | None, num_cpus: int | None = None) -> bool:
     if address is None:
         ray.init(num_cpus=num_cpus, _node_ip_address="127.0.0.1", **kw)
         return True
-    ray.init(address=address, **kw)
+    check_address(address)
+    try:
+        ray.init(address=address, **kw)
+    except ConnectionError as e:
+        raise RenderError(f"no Ray cluster at {address}: {e}; {HEAD_HINT}") from None
     return False
 
 
@@ -135,7 +168,11 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
     hooks = hooks or {}
     kill = hooks.get(KILL_ENV)
     kill_after = int(kill.split(":")[1]) if kill and attempt == 0 and int(kill.split(":")[0]) == shard else None
-    scratch = Path(tempfile.mkdtemp(prefix=f"texpose_ray_shard{shard}_"))
+    # the temp folder (on disk, not memory: inputs and frames); named with this task's pid so that a later
+    # task removes it after a node or worker kill (remove_stale_scratch)
+    tmp = Path(tempfile.gettempdir())
+    remove_stale_scratch(tmp, RAY_SCRATCH)
+    scratch = make_scratch(tmp, RAY_SCRATCH)
     try:
         d = job_dict if files is None else _localise(job_dict, files, scratch)
         job = job_from_dict(d)
@@ -150,13 +187,11 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
         save_job(job, job_path)
         (out / "logs").mkdir(parents=True, exist_ok=True)
         log = out / "logs" / f"shard_{shard:06d}.log"
-        env = {k: v for k, v in os.environ.items() if k not in HOOKS}
-        env.update(hooks, OMP_NUM_THREADS=str(threads), PYTHONUNBUFFERED="1")
+        env = worker_env(threads, {**{k: v for k, v in os.environ.items() if k not in HOOKS}, **hooks})
         env.pop(KILL_ENV, None)
         with open(log, "a") as fh:
-            p = subprocess.Popen([python or sys.executable, "-m", "texpose.render.blender.worker", str(job_path),
-                                  str(shard), "--threads", str(threads)], stdout=fh, stderr=subprocess.STDOUT,
-                                 env=env, cwd=str(Path(__file__).resolve().parents[2]))
+            p = subprocess.Popen(worker_command(job_path, shard, threads, python), stdout=fh,
+                                 stderr=subprocess.STDOUT, env=env, cwd=str(PACKAGE_PARENT))
             sent = set(done)
             try:
                 yield from _stream(p, chunk, sent, files is not None, node, kill_after)
@@ -164,14 +199,14 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+                remove_scratch_of(p.pid)  # the Blender worker's, should it have died without removing it
         if p.returncode != 0:
             raise RenderError(f"render shard {shard} failed with exit code {p.returncode} on node {node[:12]} "
-                              f"at {_last_frame(log)}\n--- last lines ---\n{_tail(log)}")
+                              f"at {last_frame(log)}\n--- last lines ---\n{log_tail(log)}")
         final = {name: (chunk / name).read_bytes() for name in CHUNK_JSON if (chunk / name).is_file()}
         yield {"final": final, "log": log.read_text(errors="replace"), "node": node}
     finally:
-        if files is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _stream(p: subprocess.Popen, chunk: Path, sent: set, ship: bool, node: str, kill_after: int | None):
@@ -213,25 +248,20 @@ def run_job_ray(job: JobSpec, address: str | None = None, shared_fs: bool = Fals
     """Render ``job`` on Ray (see the module's doc); returns the output folder."""
     from tqdm import tqdm
 
-    from .meshcache import load_mesh_cached
-    from .plan import count_frames, mesh_cache_dir
-
     ray = import_ray()
-    job_path = prepare(job)
+    if address is not None:  # before the set-up: a wrong address fails at once
+        check_address(address)
+    prep = prepare(job, threads=threads)
     out = Path(job.out_path)
-    num_frames = count_frames(job)
-    for o in job.objects:
-        load_mesh_cached(job.resolve(o.path), o.units, mesh_cache_dir(job))
-    cores = len(os.sched_getaffinity(0))
-    threads = threads or job.render.threads or max(1, cores // max(1, min(job.workers, job.shards)))
-    started = connect(address, num_cpus=None if address else cores)
-    job_dict = read_json(job_path)
+    num_frames, threads = prep.num_frames, prep.threads
+    started = connect(address, num_cpus=None if address else len(os.sched_getaffinity(0)))
+    job_dict = read_json(prep.job_path)
     files_ref = None if shared_fs else ray.put({str(p): p.read_bytes() for p in input_files(job)})
     gpus = 1 if job.render.device in ("cuda", "optix") else 0
     hooks = {k: os.environ[k] for k in HOOKS if k in os.environ}
     remote = ray.remote(shard_task).options(num_cpus=threads, num_gpus=gpus, max_retries=0,
                                             num_returns="streaming")
-    shards = [k for k in range(job.shards) if shard_frames(num_frames, job.shards, k)]
+    shards = prep.shards
     attempts = {k: 0 for k in shards}
     nodes: Counter = Counter()
 

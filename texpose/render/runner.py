@@ -6,14 +6,13 @@ done frames are skipped. No bpy in this process.
 """
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from .jobfiles import RenderError, _count_done, _last_frame, _tail, prepare  # noqa: F401  (RenderError: API)
-from .shards import chunk_dir, shard_frames
+from .jobfiles import (PACKAGE_PARENT, RenderError, count_done, last_frame, log_tail,  # noqa: F401
+                       prepare, remove_scratch_of, worker_command, worker_env)  # RenderError: API
+from .shards import chunk_dir
 from .spec import JobSpec
 
 EXECUTORS = ("local", "ray")
@@ -39,36 +38,23 @@ def run_job(job: JobSpec, workers: int | None = None, threads: int | None = None
 
         return run_job_ray(job, ray_address, shared_fs, threads, progress, python=python)
 
-    job_path = prepare(job)
+    prep = prepare(job, workers, threads, num_frames)
     out = Path(job.out_path)
     logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    workers = max(1, min(workers or job.workers, job.shards))
-    cores = len(os.sched_getaffinity(0))
-    threads = threads or job.render.threads or max(1, cores // workers)
-    from .meshcache import load_mesh_cached
-    from .plan import count_frames, mesh_cache_dir
-
-    if num_frames is None:
-        num_frames = count_frames(job)
-    for o in job.objects:  # parse each model once here; the shards read the cache
-        load_mesh_cached(job.resolve(o.path), o.units, mesh_cache_dir(job))
-    pending = [k for k in range(job.shards) if shard_frames(num_frames, job.shards, k)]
+    pending = list(prep.shards)
     running: dict[int, tuple[subprocess.Popen, Path, object]] = {}
-    env = dict(os.environ, OMP_NUM_THREADS=str(threads), PYTHONUNBUFFERED="1")
+    env = worker_env(prep.threads)
     failures = []
-    bar = tqdm(total=num_frames, desc="render", unit="img", disable=not progress, smoothing=0.1)
-    bar.update(_count_done(job))
+    bar = tqdm(total=prep.num_frames, desc="render", unit="img", disable=not progress, smoothing=0.1)
+    bar.update(count_done(job))
     try:
         while pending or running:
-            while pending and len(running) < workers:
+            while pending and len(running) < prep.workers:
                 k = pending.pop(0)
                 log = logs / f"shard_{k:06d}.log"
                 fh = open(log, "a")
-                p = subprocess.Popen([python or sys.executable, "-m", "texpose.render.blender.worker",
-                                      str(job_path), str(k), "--threads", str(threads)],
-                                     stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                     cwd=str(Path(__file__).resolve().parents[2]))
+                p = subprocess.Popen(worker_command(prep.job_path, k, prep.threads, python),
+                                     stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=str(PACKAGE_PARENT))
                 running[k] = (p, log, fh)
             time.sleep(0.3)
             for k in list(running):
@@ -76,9 +62,10 @@ def run_job(job: JobSpec, workers: int | None = None, threads: int | None = None
                 if p.poll() is not None:
                     fh.close()
                     del running[k]
+                    remove_scratch_of(p.pid)  # a crashed or killed worker could not remove its own
                     if p.returncode != 0:
                         failures.append((k, p.returncode, log))
-            done = _count_done(job)
+            done = count_done(job)
             bar.update(done - bar.n)
             if failures:
                 break
@@ -87,10 +74,11 @@ def run_job(job: JobSpec, workers: int | None = None, threads: int | None = None
             if failures:
                 p.terminate()
                 p.wait()
+                remove_scratch_of(p.pid)
             fh.close()
         bar.close()
     if failures:
         k, rc, log = failures[0]
         raise RenderError(f"render shard {k} (chunk {chunk_dir(job, k)}) failed with exit code {rc} at "
-                          f"{_last_frame(log)}; see the log {log}\n--- last lines ---\n{_tail(log)}")
+                          f"{last_frame(log)}; see the log {log}\n--- last lines ---\n{log_tail(log)}")
     return out

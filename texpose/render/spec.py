@@ -12,7 +12,6 @@ intrinsics (OpenCV convention, see :mod:`texpose.geometry.conventions`).
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -425,7 +424,3 @@ def save_job(job: JobSpec, path: str | Path) -> None:
     d = job.to_dict()
     d["base_dir"] = str(Path(job.base_dir).resolve())
     write_json(path, d)
-
-
-def job_json(job: JobSpec) -> str:
-    return json.dumps(job.to_dict(), indent=2, sort_keys=True)

@@ -296,15 +296,17 @@ def build_field(state: dict, device: str | torch.device = "cpu") -> TextureField
 
 def load_texture_field(path: str | Path, device: str | torch.device = "cpu") -> TextureField:
     """Load a trained field (a pretraining or texture checkpoint) in eval mode."""
+    from ..data.io import DataError
+
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: texture checkpoint not found")
+        raise DataError(f"{path}: texture checkpoint not found")
     try:
         state = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:
-        raise ValueError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from e
+    except Exception as e:  # torch raises several types for a corrupt file
+        raise DataError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from None
     try:
         field = build_field(state, device)
     except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
+        raise DataError(f"{path}: {e}") from None
     return field.eval()

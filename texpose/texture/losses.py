@@ -1,6 +1,7 @@
 """Losses of geometric pretraining (E_pre) and texture learning (E_rec, E_adv, E_reg).
 
-Weights and forms follow the paper / official code (numbers in FACTS.md):
+Weights and forms follow the paper (TexPose, Chen et al., CVPR 2023) and its official code
+(github.com/HanzhiC/TexPose):
 E_pre = colour MSE inside the 3x3-eroded mask + 0.1 mask MSE + 0.1 (1 - min(d, d*) / max(d, d*));
 E_rec = sum(M |I - C|^2 / beta^2) / sum(M) + mean(log beta) + 0.01 mean(sigma_t);
 E_adv: surfel-conditioned patch GAN (RGB + NOCS + normal, 9 channels), non-saturating

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..data.io import atomic_path
+from ..data.io import DataError, atomic_path
 from ..geometry.mesh import Mesh
 from ..runinfo import check_device, write_run_info
 from .data import PatchBatch, SyntheticRays, TextureDataset, synthetic_views
@@ -82,6 +82,23 @@ def _save(path: Path, obj: dict) -> None:
         torch.save(obj, tmp)
 
 
+def _load(path: Path, device, what: str) -> dict:
+    """A checkpoint's state dict; a missing, truncated or foreign file raises :class:`DataError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: {what} not found")
+    try:
+        st = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:  # torch raises pickle, zip, EOF and runtime errors for a damaged file
+        raise DataError(f"{path}: cannot read the {what} ({type(e).__name__}: {e})") from None
+    if not isinstance(st, dict) or "field" not in st:
+        raise DataError(f"{path}: not a texpose {what} (no texture-field state in it)")
+    return st
+
+
+_RESUME_HINT = "use another output folder or start over with --no-resume"
+
+
 # ---------------------------------------------------------------- stage 1
 # FieldConfig fields that shape the pretrained part (geometry branch + pre_head)
 _GEOMETRY_KEYS = ("geo_depth", "geo_width", "geo_skip", "xyz_freqs", "dir_freqs", "density_scale")
@@ -111,21 +128,24 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
     hist: dict[str, list[float]] = {"iter": [], "total": [], "rgb": [], "mask": [], "depth": [], "free": []}
     start = 0
     if resume and ckpt is not None and ckpt.is_file():
-        st = torch.load(ckpt, map_location=dev, weights_only=False)
+        st = _load(ckpt, dev, "pretraining checkpoint")
         old, new = st.get("field_config") or {}, asdict(fld.cfg)
         if any(old.get(k) != new[k] for k in _GEOMETRY_KEYS):
-            raise ValueError(f"{ckpt}: pretrained with another geometry configuration "
-                             f"({ {k: old.get(k) for k in _GEOMETRY_KEYS} }); use another output folder "
-                             f"or start over without resuming")
-        # only the geometry branch and its throw-away head are pretrained: texture-head
-        # settings may have changed since
-        fld.load_state_dict({k: v for k, v in st["field"].items() if k.startswith(("geometry.", "pre_head."))},
-                            strict=False)
-        if st.get("opt") is not None:
-            opt.load_state_dict(st["opt"])
-            sched.load_state_dict(st["sched"])
-        gen.set_state(st["gen"])
-        hist, start = st["history"], st["iteration"]
+            raise DataError(f"{ckpt}: pretrained with another geometry configuration "
+                            f"({ {k: old.get(k) for k in _GEOMETRY_KEYS} }); {_RESUME_HINT}")
+        try:
+            # only the geometry branch and its throw-away head are pretrained: texture-head
+            # settings may have changed since
+            fld.load_state_dict({k: v for k, v in st["field"].items()
+                                 if k.startswith(("geometry.", "pre_head."))}, strict=False)
+            if st.get("opt") is not None:
+                opt.load_state_dict(st["opt"])
+                sched.load_state_dict(st["sched"])
+            gen.set_state(st["gen"])
+            hist, start = st["history"], st["iteration"]
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise DataError(f"{ckpt}: cannot resume from this pretraining checkpoint "
+                            f"({type(e).__name__}: {e}); {_RESUME_HINT}") from None
         log.info("pretraining resumed at iteration %d from %s", start, ckpt)
     if out is not None:
         write_run_info(out, "pretrain_texture", cfg, cfg.seed)
@@ -343,9 +363,20 @@ class TextureTrainer:
         p = self.ckpt_path
         if p is None or not p.is_file():
             return False
-        st = torch.load(p, map_location=self.dev, weights_only=False)
+        st = _load(p, self.dev, "texture checkpoint")
         if st.get("im_ids") != [v.im_id for v in self.ds.views]:
-            raise ValueError(f"{p}: checkpoint was trained on other images; use another output folder")
+            raise DataError(f"{p}: checkpoint was trained on other images; {_RESUME_HINT}")
+        try:
+            self._restore(st, p)
+        except DataError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:  # another configuration, an older format
+            raise DataError(f"{p}: cannot resume from this texture checkpoint ({type(e).__name__}: {e}); "
+                            f"{_RESUME_HINT}") from None
+        log.info("texture learning resumed at iteration %d from %s", self.iteration, p)
+        return True
+
+    def _restore(self, st: dict, p: Path) -> None:
         self.field.load_state_dict(st["field"])
         self.opt.load_state_dict(st["opt"])
         self.sched.load_state_dict(st["sched"])
@@ -356,16 +387,14 @@ class TextureTrainer:
         self.gen.set_state(st["gen"])
         if self.refiner is not None:
             if st.get("refiner") is None:
-                raise ValueError(f"{p}: checkpoint was trained without pose refinement; use another output "
-                                 f"folder or --no-refine-poses")
+                raise DataError(f"{p}: checkpoint was trained without pose refinement; use another output "
+                                f"folder, --no-refine-poses or --no-resume")
             self.refiner.load_state_dict(st["refiner"])
             self.pose_opt.load_state_dict(st["pose_opt"])
             self.pose_sched.load_state_dict(st["pose_sched"])
             self.active, self.residual, self.dropped = st["active"], st["residual"], st["dropped"]
             self._rederive_masks()
         self.history, self.iteration = st["history"], st["iteration"]
-        log.info("texture learning resumed at iteration %d from %s", self.iteration, p)
-        return True
 
     # ------------------------------------------------------------ training
     def scale_min(self, it: int) -> float:
@@ -488,5 +517,9 @@ class TextureTrainer:
 
 
 def load_pretrained(path: str | Path, device: str = "cpu") -> TextureField:
-    st = torch.load(path, map_location=device, weights_only=False)
-    return build_field(st, device)
+    """The field of a pretraining (or texture) checkpoint; a bad file raises :class:`DataError` naming it."""
+    st = _load(Path(path), device, "pretrained checkpoint")
+    try:
+        return build_field(st, device)
+    except ValueError as e:
+        raise DataError(f"{path}: {e}") from None

@@ -10,7 +10,8 @@ TensorFlow, so it is located with ``importlib.util.find_spec`` without importing
 Optional: a torchvision VGG19 ``state_dict`` file (``features.N.weight``), the
 paper's exact choice, with ImageNet RGB mean/std input normalisation.
 
-Features are taken up to conv3_3 *before* its ReLU (FACTS / official code). Caffe
+Features are taken up to conv3_3 *before* its ReLU, as E_reg of the official TexPose code
+(github.com/HanzhiC/TexPose; Chen et al., CVPR 2023) takes them from VGG19. Caffe
 inputs are ~58x larger than ImageNet-normalised ones (255 x std 0.226), so the Caffe
 features are divided by ``CAFFE_FEATURE_SCALE`` to keep E_reg's weight (0.01, tuned for
 torchvision's VGG19) meaningful.

@@ -21,6 +21,7 @@ import bpy
 import mathutils
 import numpy as np
 
+from ...config import derive_seed
 from ...data.io import read_exr
 from ...geometry.conventions import T_CV2GL, blender_camera_from_K, invert_T
 from ...geometry.mesh import Mesh
@@ -351,7 +352,7 @@ class BlenderScene:
         self.cam.matrix_world = _mat(invert_T(plan.T_w2c) @ T_CV2GL)
         # a sampling seed per frame (from the job seed and the frame index, so sharding cannot
         # change it): noise is not the same pattern in every image
-        self.sc.cycles.seed = int((self.job.seed * 1_000_003 + plan.frame * 7919) % (2 ** 31 - 1))
+        self.sc.cycles.seed = derive_seed(self.job.seed, "cycles", plan.frame)
         # targets: set only what changed (every write tags the datablock and costs a Cycles re-sync)
         used = {i: 0 for i in self.pool}
         shown = set()

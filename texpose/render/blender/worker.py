@@ -13,7 +13,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 import traceback
 from collections import Counter
@@ -37,15 +39,17 @@ def max_instances(planner) -> dict[int, int]:
 
 def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> int:
     """Render one shard; returns the number of frames rendered now."""
-    from ...geometry.raycast import MeshRaycaster
-    from ..labels import compute_labels
-    from ..plan import Planner, mesh_cache_dir
+    from ..jobfiles import RAY_SCRATCH, make_scratch, remove_stale_scratch
+    from ..meshcache import mesh_cache_dir
+    from ..plan import Planner
     from ..shards import chunk_dir, shard_frames
     from ..spec import load_job
     from ..writer import ChunkWriter
-    from .scene import BlenderScene
 
     t_start = time.perf_counter()
+    # the scratch folders of killed workers (a SIGKILL leaves them in /dev/shm) and of killed Ray tasks
+    remove_stale_scratch()
+    remove_stale_scratch(Path(tempfile.gettempdir()), RAY_SCRATCH)
     job = load_job(job_path)
     planner = Planner(job, mesh_cache=mesh_cache_dir(job))
     if planner.skipped_obj_ids:
@@ -60,32 +64,11 @@ def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> i
     print(f"shard {shard}: {len(frames)} frames, {len(frames) - len(todo)} already done", flush=True)
     timing = {"shard": shard, "frames": [], "setup_s": 0.0}
     if todo:
-        scene = BlenderScene(job, planner.meshes, max_instances(planner), threads=threads)
-        casters = {i: MeshRaycaster(m) for i, m in planner.meshes.items()}
-        timing["setup_s"] = time.perf_counter() - t_start
-        separate = job.render.label_render == "separate"
-        crash_at = os.environ.get("TEXPOSE_RENDER_CRASH_AT")  # test hook: simulate a Blender crash
-        for plan in todo:
-            print(f"BEGIN frame {plan.frame} im {plan.im_id}", flush=True)
-            if crash_at is not None and int(crash_at) == plan.frame:
-                os.abort()
-            t0 = time.perf_counter()
-            passes, t_render = scene.render(plan)
-            if separate:  # the BlenderProc way: a second, label-only render
-                label_passes, t2 = scene.render_labels(plan)
-                passes.index, passes.depth_mm, passes.normal_w = (label_passes.index, label_passes.depth_mm,
-                                                                  label_passes.normal_w)
-                t_render += t2
-            t1 = time.perf_counter()
-            lab = compute_labels(passes, plan, planner.meshes, casters, job.render.supersample)
-            t2_ = time.perf_counter()
-            writer.write_frame(plan, lab, render_s=t_render)
-            t3 = time.perf_counter()
-            rec = {"frame": plan.frame, "total_s": t3 - t0, "render_s": t_render, "blender_io_s": t1 - t0 - t_render,
-                   "labels_s": t2_ - t1, "write_s": t3 - t2_}
-            timing["frames"].append(rec)
-            print("DONE " + json.dumps(rec), flush=True)
-        scene.close()
+        scratch = make_scratch()  # named with this pid: removed by a later worker should this one be killed
+        try:
+            _render(job, planner, writer, todo, threads, scratch, timing, t_start)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
     n = writer.finalize()
     timing["total_s"] = time.perf_counter() - t_start
     from ...data.io import write_json
@@ -93,6 +76,40 @@ def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> i
     write_json(Path(job.out_path) / "logs" / f"shard_{shard:06d}.timing.json", timing)
     print(f"shard {shard}: finished, {n} frames complete in the chunk", flush=True)
     return len(todo)
+
+
+def _render(job, planner, writer, todo, threads, scratch: Path, timing: dict, t_start: float) -> None:
+    """Render the frames ``todo`` (plans) in one Blender scene and write them."""
+    from ...geometry.raycast import MeshRaycaster
+    from ..labels import compute_labels
+    from .scene import BlenderScene
+
+    scene = BlenderScene(job, planner.meshes, max_instances(planner), threads=threads, tmp_dir=str(scratch))
+    casters = {i: MeshRaycaster(m) for i, m in planner.meshes.items()}
+    timing["setup_s"] = time.perf_counter() - t_start
+    separate = job.render.label_render == "separate"
+    crash_at = os.environ.get("TEXPOSE_RENDER_CRASH_AT")  # test hook: simulate a Blender crash
+    for plan in todo:
+        print(f"BEGIN frame {plan.frame} im {plan.im_id}", flush=True)
+        if crash_at is not None and int(crash_at) == plan.frame:
+            os.abort()
+        t0 = time.perf_counter()
+        passes, t_render = scene.render(plan)
+        if separate:  # the BlenderProc way: a second, label-only render
+            label_passes, t2 = scene.render_labels(plan)
+            passes.index, passes.depth_mm, passes.normal_w = (label_passes.index, label_passes.depth_mm,
+                                                              label_passes.normal_w)
+            t_render += t2
+        t1 = time.perf_counter()
+        lab = compute_labels(passes, plan, planner.meshes, casters, job.render.supersample)
+        t2_ = time.perf_counter()
+        writer.write_frame(plan, lab, render_s=t_render)
+        t3 = time.perf_counter()
+        rec = {"frame": plan.frame, "total_s": t3 - t0, "render_s": t_render, "blender_io_s": t1 - t0 - t_render,
+               "labels_s": t2_ - t1, "write_s": t3 - t2_}
+        timing["frames"].append(rec)
+        print("DONE " + json.dumps(rec), flush=True)
+    scene.close()
 
 
 def die_with_parent() -> None:
