@@ -84,8 +84,8 @@ def test_predict_cli_writes_the_trained_models_poses(trained, tiny_bop, tmp_path
 def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     out = tmp_path / "head"
     assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "8",
-                 "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--patch-pnp", "--threads", "1",
-                 "--quiet"]) == 0
+                 "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--patch-pnp", "--amodal-mask",
+                 "--threads", "1", "--quiet"]) == 0
     for mode in ("head", "hybrid"):
         assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop),
                      "--scene-id", "0", "--images", "0,1", "--pose", mode, "--out", str(tmp_path / mode),
@@ -110,8 +110,18 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     plain = tmp_path / "plain"
     assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",
                  "8", "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--threads", "1",
-                 "--no-patch-pnp", "--quiet"]) == 0
+                 "--no-patch-pnp", "--no-amodal-mask", "--quiet"]) == 0
     capsys.readouterr()
     assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop),
                  "--scene-id", "0", "--pose", "head", "--out", str(tmp_path / "x"), "--quiet"]) == 1
     assert "Patch-PnP head" in capsys.readouterr().err
+    # the silhouette fit of the translation needs the amodal mask: trained with --amodal-mask, not without
+    assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop),
+                 "--scene-id", "0", "--refine", "silhouette", "--out", str(tmp_path / "x"), "--quiet"]) == 1
+    assert "amodal mask" in capsys.readouterr().err
+    for refine in ("silhouette", "none"):
+        assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop),
+                     "--scene-id", "0", "--images", "0,1", "--pose", "hybrid", "--refine", refine,
+                     "--out", str(tmp_path / refine), "--threads", "1", "--quiet"]) == 0
+    fit, raw = (read_results(tmp_path / r / "results.csv") for r in ("silhouette", "none"))
+    np.testing.assert_allclose([e.T_m2c[:3, :3] for e in fit], [e.T_m2c[:3, :3] for e in raw], atol=1e-9)

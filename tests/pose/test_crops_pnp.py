@@ -111,7 +111,9 @@ def test_synth_crops_labels(textured_mesh):
     assert bank.mask.sum() > 0 and bank.mask_visib.sum() < bank.mask.sum()  # some occlusion (p = 0.5)
     assert (bank.xyz[~bank.mask] == 0).all()
     # the object's crop colour comes from the model; background is black until augmented
-    assert (bank.rgb[~bank.fg] == 0).all()
+    assert (bank.rgb[bank.fg == 0] == 0).all() and bank.fg.dtype == np.uint8
+    up = bank.mask.repeat(2, 1).repeat(2, 2)  # the amodal mask on the input grid
+    assert (bank.fg[up] > 0).mean() > 0.95
     again = synth_crops(textured_mesh, 12, 32, np.random.default_rng(4), tiny_synth_config(), progress=False)
     assert np.array_equal(bank.rgb, again.rgb) and np.array_equal(bank.xyz, again.xyz)
 

@@ -151,6 +151,13 @@ def test_train_pose_defaults_are_the_cpu_recipe(tmp_path):
                                                               "--no-patch-pnp", "--views", "sphere"]),
                             [1, 5], (550.0, 1250.0))
     assert (over.iterations, over.model.input_size, over.model.patch_pnp, over.views) == (50, 128, False, "sphere")
+    assert not cfg.model.amodal_mask and cfg.augment.p_dropout == 0 and cfg.augment.backgrounds == "procedural"
+    assert (cfg.encoder_lr, cfg.freeze_encoder, cfg.refresh_workers, cfg.supersample) == (None, False, 0, 2)
+    enc = recipe_from_args(build_parser().parse_args(argv + ["--encoder-lr", "1e-4", "--freeze-encoder",
+                                                             "--refresh-workers", "1", "--augment", "strong",
+                                                             "--amodal-mask"]), [1, 5], (550.0, 1250.0))
+    assert (enc.encoder_lr, enc.freeze_encoder, enc.refresh_workers) == (1e-4, True, 1)
+    assert enc.model.amodal_mask and enc.augment.p_dropout > 0 and enc.augment.backgrounds == "mixed"
     assert cfg.scenes.render.denoise == "none"  # the scene renders' quality: fast unless asked
     clean = recipe_from_args(build_parser().parse_args(argv + ["--scene-quality", "clean"]), [1, 5], (550.0, 1250.0))
     assert (clean.scenes.render.samples, clean.scenes.render.denoise, clean.scenes.render.coords) == (8, "oidn", False)

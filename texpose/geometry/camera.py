@@ -92,14 +92,39 @@ class ZoomCrop:
         return np.asarray(uv) @ A[:2, :2].T + A[:2, 2]
 
     def warp(self, image: np.ndarray, interpolation: int = cv2.INTER_LINEAR,
-             border_value: float | tuple = 0) -> np.ndarray:
+             border_value: float | tuple = 0, antialias: bool = False) -> np.ndarray:
         """Resample an image (H, W[, C]) into the crop (S, S[, C]).
 
-        Use ``cv2.INTER_NEAREST`` for masks and label maps.
+        Use ``cv2.INTER_NEAREST`` for masks and label maps. ``antialias``: a photo shrunk into the
+        crop is first low-passed (:meth:`prefilter_sigma`), so that each crop pixel averages the
+        image over its own area as a camera pixel of the crop's size would (bilinear sampling alone
+        takes 2 x 2 image pixels per crop pixel and aliases when the crop shrinks by more than 2).
         """
         S = self.out_size
-        return cv2.warpAffine(image, self.A[:2], (S, S), flags=interpolation,
+        A = self.A
+        sigma = self.prefilter_sigma() if antialias and interpolation != cv2.INTER_NEAREST else 0.0
+        if sigma > 0:
+            # blur only the window the crop reads (plus the filter's reach), not the whole photo
+            H, W = image.shape[:2]
+            r = int(np.ceil(3 * sigma)) + 2
+            x0 = max(int(np.floor(self.center[0] - self.scale / 2)) - r, 0)
+            y0 = max(int(np.floor(self.center[1] - self.scale / 2)) - r, 0)
+            x1 = min(int(np.ceil(self.center[0] + self.scale / 2)) + r + 1, W)
+            y1 = min(int(np.ceil(self.center[1] + self.scale / 2)) + r + 1, H)
+            if x0 < x1 and y0 < y1:
+                win = cv2.GaussianBlur(np.ascontiguousarray(image[y0:y1, x0:x1]), (0, 0), sigma,
+                                       borderType=cv2.BORDER_REPLICATE)
+                A = A @ np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+                image = win
+        return cv2.warpAffine(image, A[:2], (S, S), flags=interpolation,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
+
+    def prefilter_sigma(self) -> float:
+        """Gaussian sigma (image pixels) that turns a photo's pixels (box filters 1 px wide) into
+        ones of the crop's pixel size k = scale / out_size: a box k px wide has variance k^2 / 12, so
+        sqrt((k^2 - 1) / 12); 0 when the crop does not shrink the image."""
+        k = self.scale / self.out_size
+        return float(np.sqrt((k * k - 1.0) / 12.0)) if k > 1.0 else 0.0
 
 
 def crop_from_bbox(bbox_xywh, out_size: int, pad_scale: float = 1.5,

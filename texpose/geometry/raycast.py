@@ -53,17 +53,29 @@ class MeshRaycaster:
                                                   return_locations=True)
         return np.asarray(ray), np.asarray(tri), np.asarray(loc, dtype=np.float64)
 
+    @property
+    def hull_vertices(self) -> np.ndarray:
+        """The vertices of the model's convex hull (K, 3): its projection bounds the model's, at a
+        fraction of the cost of projecting every vertex."""
+        if getattr(self, "_hull", None) is None:
+            try:
+                self._hull = np.asarray(self._tm.convex_hull.vertices, dtype=np.float64)
+            except Exception:  # degenerate (flat) models: every vertex
+                self._hull = np.asarray(self.mesh.vertices, dtype=np.float64)
+        return self._hull
+
     def pixel_window(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
                      margin: int = 2) -> tuple[int, int, int, int] | None:
         """Pixel box (u0, v0, u1, v1) exclusive that contains the projected model,
         or None when it is entirely out of view / behind the camera."""
         R, t = split_T(T_m2c)
-        z = self.mesh.vertices @ R[2] + t[2]
+        V = self.hull_vertices
+        z = V @ R[2] + t[2]
         if (z <= 1e-6).all():
             return None
         if (z <= 1e-6).any():  # straddles the camera plane: test every pixel
             return 0, 0, width, height
-        uv = project_model(self.mesh.vertices, T_m2c, cam_K)
+        uv = project_model(V, T_m2c, cam_K)
         u0 = max(int(np.floor(uv[:, 0].min())) - margin, 0)
         v0 = max(int(np.floor(uv[:, 1].min())) - margin, 0)
         u1 = min(int(np.ceil(uv[:, 0].max())) + margin + 1, width)
@@ -105,6 +117,21 @@ class MeshRaycaster:
         if with_color:
             gb.color[rr, cc] = self.mesh.colors_at(face, bary)
         return win, gb
+
+    def silhouette(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int) -> np.ndarray:
+        """(height, width) bool: the pixels whose centre ray hits the mesh (an any-hit query: no
+        surface attributes, several times cheaper than :meth:`render`)."""
+        out = np.zeros((height, width), bool)
+        win = self.pixel_window(T_m2c, cam_K, height, width)
+        if win is None:
+            return out
+        u0, v0, u1, v1 = win
+        K = np.array(cam_K, dtype=np.float64).reshape(3, 3).copy()
+        K[0, 2] -= u0
+        K[1, 2] -= v0
+        o, d = pixel_rays(K, v1 - v0, u1 - u0, T_m2c)
+        out[v0:v1, u0:u1] = np.asarray(self._isect.intersects_any(o, d)).reshape(v1 - v0, u1 - u0)
+        return out
 
     def render(self, T_m2c: np.ndarray, cam_K: np.ndarray, height: int, width: int,
                with_color: bool = True) -> GBuffer:

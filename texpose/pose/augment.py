@@ -1,11 +1,12 @@
 """Sim-to-real augmentation of crop batches, deterministic given a torch.Generator.
 
-Background replacement (where the crop's foreground mask is known), colour jitter
-(brightness, contrast, saturation, hue), Gaussian blur and sensor noise, all in
-plain torch (+ kornia's per-sample Gaussian blur) so that every random number
-comes from the caller's generator (kornia.augmentation draws from the global RNG).
-Backgrounds: random crops of images from a folder (e.g. the render recipes' image
-folders or HDRIs saved as PNG/JPG), else procedural colour gradients + noise.
+Background replacement (where the crop's foreground coverage is known), colour
+jitter (brightness, contrast, saturation, hue; GDR-Net's multiply, add and linear
+contrast), coarse dropout, Gaussian blur and sensor noise, all in plain torch
+(+ kornia's per-sample Gaussian blur) so that every random number comes from the
+caller's generator (kornia.augmentation draws from the global RNG).
+Backgrounds: random windows of photos (a folder, or the real HDR panoramas that
+ship with Blender, tone mapped), and/or procedural colour gradients + noise.
 """
 from __future__ import annotations
 
@@ -34,6 +35,39 @@ def load_backgrounds(folder: str | Path, max_images: int = 200, size: int = 256)
         raise DataError(f"{folder}: no background images ({', '.join(sorted(_IMG_EXTS))})")
     imgs = [cv2.resize(read_rgb(p), (size, size), interpolation=cv2.INTER_AREA) for p in files]
     return torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255.0
+
+
+def tone_map(hdr: np.ndarray) -> np.ndarray:
+    """Linear HDR RGB (H, W, 3) -> display RGB in [0, 1]: the 90th percentile of luminance to 0.8,
+    highlights clipped, sRGB-like gamma 1 / 2.2 (what an auto-exposed camera would store)."""
+    lum = hdr @ np.array([0.2126, 0.7152, 0.0722])
+    x = np.clip(hdr * (0.8 / max(float(np.percentile(lum, 90)), 1e-6)), 0.0, 1.0)
+    return x ** (1.0 / 2.2)
+
+
+def load_hdri_backgrounds(max_side: int = 1024) -> torch.Tensor:
+    """The real HDR panoramas bundled with Blender (texpose.render.recipes.bundled_hdris), tone
+    mapped: (N, 3, H, W) in [0, 1]; an error if bpy's wheel has none."""
+    import cv2
+
+    from ..data.io import read_exr
+    from ..render.recipes import bundled_hdris
+
+    paths = bundled_hdris()
+    if not paths:
+        raise DataError("augment.backgrounds=hdri: bpy's bundled HDRIs (datafiles/studiolights/world) not found")
+    imgs = []
+    for p in paths:
+        ch = read_exr(p)
+        hdr = ch["RGB"] if "RGB" in ch else np.stack([ch[k] for k in ("R", "G", "B")], -1)
+        img = tone_map(np.asarray(hdr, np.float64))
+        k = max_side / max(img.shape[:2])
+        if k < 1:
+            img = cv2.resize(img, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
+        imgs.append(torch.from_numpy(np.ascontiguousarray(img, np.float32)).permute(2, 0, 1))
+    h = min(i.shape[1] for i in imgs)
+    w = min(i.shape[2] for i in imgs)
+    return torch.stack([i[:, :h, :w] for i in imgs])
 
 
 def procedural_backgrounds(n: int, size: int, gen: torch.Generator) -> torch.Tensor:
@@ -90,30 +124,72 @@ def paste_distractors(x: torch.Tensor, fg: torch.Tensor, use: torch.Tensor, scal
     return x * (1 - alpha) + warped[:, :3] * alpha
 
 
+def coarse_dropout(x: torch.Tensor, use: torch.Tensor, fraction: float, cell: float,
+                   gen: torch.Generator) -> torch.Tensor:
+    """Set random cells (``cell`` x the crop side, a ``fraction`` of them) of the chosen samples
+    (use (B,) bool) to 0, object included (imgaug's CoarseDropout as GDR-Net uses it): x (B, 3, S, S)."""
+    B, _, S, _ = x.shape
+    n = max(int(round(1.0 / max(cell, 1e-6))), 1)
+    drop = (torch.rand(B, 1, n, n, generator=gen) < fraction) & use.view(B, 1, 1, 1)
+    keep = 1.0 - F.interpolate(drop.to(x.dtype), size=(S, S), mode="nearest")
+    return x * keep
+
+
 class Augmenter:
     """Built from an AugmentConfig; call on (B, 3, S, S) float images in [0, 1]."""
 
     def __init__(self, cfg: AugmentConfig):
         self.cfg = cfg
-        self.backgrounds = load_backgrounds(cfg.background_dir) if cfg.background_dir else None
+        # windows of at most the whole (square, resized) folder photo, or half a panorama's height
+        if cfg.background_dir:
+            self.photos = load_backgrounds(cfg.background_dir)
+            self.max_window = self.photos.shape[-1]
+        elif cfg.backgrounds in ("hdri", "mixed"):
+            self.photos = load_hdri_backgrounds()
+            self.max_window = min(self.photos.shape[-2:]) // 2
+        else:
+            self.photos = None
+        # the share of procedural backgrounds: all without photos, cfg.p_procedural when mixed
+        self.p_procedural = (1.0 if self.photos is None else cfg.p_procedural if cfg.backgrounds == "mixed" else 0.0)
 
-    def background(self, n: int, size: int, gen: torch.Generator) -> torch.Tensor:
-        """(n, 3, size, size) backgrounds: random crops of the folder's images, else procedural."""
-        if self.backgrounds is None:
-            return procedural_backgrounds(n, size, gen)
-        bank = self.backgrounds
+    @property
+    def backgrounds(self) -> torch.Tensor | None:
+        return self.photos
+
+    def _photo_windows(self, n: int, size: int, gen: torch.Generator) -> torch.Tensor:
+        """(n, 3, size, size) random square windows of the photos (side from size / 2 to ``max_window``:
+        one photo gives many unlike backgrounds), mirrored half the time, area-resampled to ``size``."""
+        bank = self.photos
         idx = torch.randint(len(bank), (n,), generator=gen)
-        H = bank.shape[-1]
+        H, W = bank.shape[-2:]
+        lo = min(max(size // 2, 8), H, W)
+        hi = min(max(self.max_window, lo), H, W)
         out = []
         for i in idx.tolist():
-            s = int(torch.randint(max(size // 2, 8), H + 1, (1,), generator=gen))
-            y, x = [int(torch.randint(0, H - s + 1, (1,), generator=gen)) for _ in range(2)]
-            out.append(F.interpolate(bank[i:i + 1, :, y:y + s, x:x + s], size=size, mode="bilinear",
-                                     align_corners=False))
+            s = int(torch.randint(lo, hi + 1, (1,), generator=gen))
+            y = int(torch.randint(0, H - s + 1, (1,), generator=gen))
+            x = int(torch.randint(0, W - s + 1, (1,), generator=gen))
+            win = bank[i:i + 1, :, y:y + s, x:x + s]
+            if bool(torch.rand(1, generator=gen) < 0.5):
+                win = win.flip(-1)
+            out.append(F.interpolate(win, size=(size, size), mode="bilinear", align_corners=False,
+                                     antialias=s > size))
         return torch.cat(out)
 
+    def background(self, n: int, size: int, gen: torch.Generator) -> torch.Tensor:
+        """(n, 3, size, size) backgrounds: photo windows and/or procedural."""
+        if self.photos is None:
+            return procedural_backgrounds(n, size, gen)
+        bg = self._photo_windows(n, size, gen)
+        if self.p_procedural > 0:
+            proc = procedural_backgrounds(n, size, gen)
+            use = (torch.rand(n, generator=gen) < self.p_procedural).view(n, 1, 1, 1)
+            bg = torch.where(use, proc, bg)
+        return bg
+
     def __call__(self, rgb: torch.Tensor, fg: torch.Tensor | None, gen: torch.Generator) -> torch.Tensor:
-        """rgb (B, 3, S, S) in [0, 1]; fg (B, S, S) bool or None -> augmented (B, 3, S, S)."""
+        """rgb (B, 3, S, S) in [0, 1]; fg (B, S, S) coverage in [0, 1] (or bool) or None -> augmented
+        (B, 3, S, S)."""
         cfg = self.cfg
         if rgb.ndim != 4 or rgb.shape[1] != 3:
             raise ValueError(f"expected (B, 3, S, S) images, got {tuple(rgb.shape)}")
@@ -137,7 +213,19 @@ class Augmenter:
         x = (x - g) * _rand(B, 1 - cfg.saturation, 1 + cfg.saturation, gen).view(B, 1, 1, 1) + g
         if cfg.hue > 0:
             x = _hue_rotate(x, _rand(B, -cfg.hue, cfg.hue, gen) * 2 * math.pi)
+        if cfg.p_multiply > 0:
+            x = x * self._per_sample_or_channel(B, cfg.p_multiply, 0.5, *cfg.multiply, gen)
+        if cfg.p_add > 0:
+            x = x + self._per_sample_or_channel(B, cfg.p_add, 1 / 3, -cfg.add, cfg.add, gen, identity=0.0)
+        if cfg.p_contrast > 0:
+            c = torch.where(torch.rand(B, generator=gen) < cfg.p_contrast, _rand(B, *cfg.contrast_range, gen),
+                            torch.ones(B)).view(B, 1, 1, 1)
+            m = x.mean((1, 2, 3), keepdim=True)
+            x = (x - m) * c + m
         x = x.clamp(0, 1)
+        if cfg.p_dropout > 0:
+            x = coarse_dropout(x, torch.rand(B, generator=gen) < cfg.p_dropout, cfg.dropout_fraction,
+                               cfg.dropout_cell, gen)
         if cfg.p_blur > 0:
             sel = torch.rand(B, generator=gen) < cfg.p_blur
             if sel.any():
@@ -151,3 +239,14 @@ class Augmenter:
             std = _rand(B, 0, cfg.noise_std, gen).view(B, 1, 1, 1)
             x = x + std * torch.randn(x.shape, generator=gen)
         return x.clamp(0, 1)
+
+    @staticmethod
+    def _per_sample_or_channel(B: int, p: float, p_channel: float, lo: float, hi: float, gen: torch.Generator,
+                               identity: float = 1.0) -> torch.Tensor:
+        """(B, 3, 1, 1) factors: with probability ``p`` drawn U(lo, hi), per channel with probability
+        ``p_channel``, else one for the three channels; ``identity`` where not drawn."""
+        f = _rand(B * 3, lo, hi, gen).view(B, 3)
+        one = f[:, :1].expand(B, 3)
+        f = torch.where((torch.rand(B, generator=gen) < p_channel).view(B, 1), f, one)
+        f = torch.where((torch.rand(B, generator=gen) < p).view(B, 1), f, torch.full_like(f, identity))
+        return f.view(B, 3, 1, 1)

@@ -1,9 +1,9 @@
 """CropBank: labelled crops held in memory (the unit the trainer consumes).
 
 Arrays (N = crops, S = input size, s = S / 2):
-rgb (N, S, S, 3) uint8; fg (N, S, S) bool, pixels that are not background (object
-or occluder; background replacement paints the rest) or None when the background
-is real; mask_visib (N, s, s) bool; mask (N, s, s) bool amodal; xyz (N, s, s, 3)
+rgb (N, S, S, 3) uint8; fg (N, S, S) uint8, the share of each pixel that is not
+background (object or occluder, 255: all; background replacement paints the rest:
+fg * rgb + (1 - fg) * background) or None when the background is real; mask_visib (N, s, s) bool; mask (N, s, s) bool amodal; xyz (N, s, s, 3)
 float32 NOCS (0 outside the mask, symmetry-aware); K_crop (N, 3, 3) intrinsics of
 the S x S crop; T_m2c (N, 4, 4) mm (the symmetry equivalent used for xyz);
 obj_index (N,) int into the trainer's obj_ids.
@@ -16,6 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from ..data.io import DataError, atomic_path
+
+
+def as_coverage(fg: np.ndarray) -> np.ndarray:
+    """A foreground mask (bool, from banks of before coverage) or coverage as uint8 coverage."""
+    return fg.astype(np.uint8) * 255 if fg.dtype == bool else fg.astype(np.uint8)
 
 
 @dataclass
@@ -33,6 +38,8 @@ class CropBank:
         return len(self.rgb)
 
     def __post_init__(self):
+        if self.fg is not None:
+            self.fg = as_coverage(self.fg)
         n = len(self.rgb)
         for f in fields(self):
             v = getattr(self, f.name)
@@ -50,7 +57,8 @@ class CropBank:
                 if all(v is None for v in vals):
                     kw["fg"] = None
                     continue
-                vals = [v if v is not None else np.ones(b.rgb.shape[:3], bool) for v, b in zip(vals, banks)]
+                vals = [as_coverage(v) if v is not None else np.full(b.rgb.shape[:3], 255, np.uint8)
+                        for v, b in zip(vals, banks)]
             kw[f.name] = np.concatenate(vals)
         return cls(**kw)
 

@@ -53,7 +53,7 @@ def bop_crops(dataset: BopDataset, scene_ids: list[int], objects: list[ObjectMod
                                                          input_size, pad_scale)
                     hit, xyz = xyz_targets(caster, g.T_m2c, K, c_out, ob.nocs, ob.syms)
                     vis = hit & warp_mask(vis_full, c_out) if vis_full is not None else hit
-                    recs["rgb"].append(c_in.warp(rgb))
+                    recs["rgb"].append(c_in.warp(rgb, antialias=True))
                     recs["mask_visib"].append(vis)
                     recs["mask"].append(hit)
                     recs["xyz"].append(xyz)

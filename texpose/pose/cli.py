@@ -7,7 +7,7 @@ from ..config import default_of
 from ..data.bop import BopDataset
 from ..data.io import DataError, parse_id_list
 from .scenes import add_scene_execution_arguments, apply_scene_execution_arguments
-from .config import BACKBONES, PRESETS, PoseTrainConfig, fine_tune_config, pose_recipe
+from .config import BACKBONES, PRESETS, AugmentConfig, PoseTrainConfig, fine_tune_config, pose_recipe, strong_augment
 
 
 def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
@@ -49,14 +49,26 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-patch-pnp", dest="patch_pnp", action="store_false",
                    help="no Patch-PnP head (then only predict --pose pnp works)")
     t.add_argument("--patch-pnp", dest="patch_pnp", action="store_true", help=argparse.SUPPRESS)  # the default
-    t.add_argument("--minutes", type=float, help="a wall-clock budget instead of --iterations (the cosine anneal "
-                                                 "ends exactly there; results then depend on the machine)")
-    t.add_argument("--iterations", type=int, help="iteration budget (default: the preset's)")
+    t.add_argument("--no-amodal-mask", dest="amodal_mask", action="store_false", default=None, help=argparse.SUPPRESS)
+    t.add_argument("--minutes", type=positive_float, help="a wall-clock budget instead of --iterations (the cosine "
+                                                          "anneal ends exactly there; results then depend on the machine)")
+    t.add_argument("--iterations", type=positive_int, help="iteration budget (default: the preset's)")
+    t.add_argument("--encoder-lr", type=positive_float, help="the encoder's own learning rate (default: --lr; "
+                                                             "1e-4 suits the pretrained efficientnet-lite0)")
+    t.add_argument("--freeze-encoder", action="store_true", help="train decoder and heads only")
+    t.add_argument("--refresh-workers", type=int, default=None,
+                   help="processes that ray cast fresh crops into the bank while it trains (default the preset's)")
     t.add_argument("--batch-size", type=int, default=None)
     t.add_argument("--lr", type=float, default=None,
                    help=f"default {default_of(PoseTrainConfig, 'lr'):g} (1e-4 with --fine-tune)")
     t.add_argument("--fine-tune", metavar="CKPT", help="start from this checkpoint: lr 1e-4, batch-norm frozen")
-    t.add_argument("--backgrounds", help="folder of background images (default: procedural backgrounds)")
+    t.add_argument("--backgrounds", help="folder of background photos (default: the preset's; e.g. a loop's own "
+                                         "unlabelled training photos, never its test photos)")
+    t.add_argument("--augment", choices=["preset", "mild", "strong"], default="preset",
+                   help="mild colour jitter over procedural backgrounds, or GDR-Net-strength augmentation (colour "
+                        "multiply, contrast, coarse dropout, blur, noise) over photo backgrounds (the bundled HDRIs)")
+    t.add_argument("--amodal-mask", dest="amodal_mask", action="store_true", default=None,
+                   help="also the amodal mask (predict --refine silhouette needs it; the gpu preset has it)")
     t.add_argument("--device", help="cpu or cuda (default: the preset's)")
     t.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
     t.add_argument("--seed", type=int, default=0)
@@ -82,6 +94,10 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                    help="pose from RANSAC-PnP on the maps, the Patch-PnP head, or R from PnP + t from the head; "
                         "auto (default): hybrid when the model has the head, else pnp")
     p.add_argument("--out", required=True, help="output folder: results.csv, SCENE/mask_visib/, index JSON")
+    p.add_argument("--refine", choices=["silhouette", "none"], default="none",
+                   help="silhouette: fit the translation to the predicted amodal mask with the rotation fixed "
+                        "(models trained with --amodal-mask); none (default: it measured no better yet)")
+    p.add_argument("--pnp-erode", type=int, default=0, help="px of the predicted mask's border PnP leaves out")
     p.add_argument("--results-name", default="results.csv")
     p.add_argument("--depth-calibration", metavar="JSON",
                    help="calibration.json of a selfsup evaluation (eval/selfsup/): scale each object's translation "
@@ -90,6 +106,30 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_predict)
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0 (a budget of 0 divides by zero, NaN never ends, < 0 never starts)."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number > 0")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer > 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return v
 
 
 def run_train_pose(args) -> int:
@@ -124,16 +164,21 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
     cfg = pose_recipe(args.preset)
     m = cfg.model
     m = replace(m, num_objects=len(obj_ids), patch_pnp=args.patch_pnp,
+                amodal_mask=m.amodal_mask if args.amodal_mask is None else args.amodal_mask,
                 **{k: v for k, v in (("input_size", args.input_size), ("backbone", args.backbone),
                                      ("width", args.width)) if v is not None})
     n_synth = args.synth_crops if args.synth_crops is not None else (0 if args.train_dataset else cfg.num_synth)
     given = {k: v for k, v in (("batch_size", args.batch_size), ("iterations", args.iterations),
-                               ("device", args.device), ("views", args.views)) if v is not None}
+                               ("device", args.device), ("views", args.views), ("encoder_lr", args.encoder_lr),
+                               ("refresh_workers", args.refresh_workers)) if v is not None}
+    if args.freeze_encoder:
+        given["freeze_encoder"] = True
     scenes = replace(cfg.scenes, cache_dir=args.scene_cache, backgrounds=args.backgrounds,
                      **{k: v for k, v in (("frames", args.scene_frames), ("recipe", args.scene_recipe),
                                           ("objects_per_frame", args.objects_per_frame)) if v is not None})
     scenes = apply_scene_execution_arguments(scenes, args)
-    return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(cfg.augment, background_dir=args.backgrounds),
+    aug = {"preset": cfg.augment, "mild": AugmentConfig(), "strong": strong_augment()}[args.augment]
+    return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(aug, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,
                    depth_mm=depth_mm, crops_per_instance=args.crops_per_instance, **given)
@@ -146,6 +191,7 @@ def run_predict(args) -> int:
     from ..runinfo import set_threads, write_run_info
     from .calibrate import DepthCalibration
     from ..data.detections import read_detections, write_detections
+    from .pnp import PnPConfig
     from .predict import predict_dataset
 
     set_threads(args.threads)
@@ -165,7 +211,8 @@ def run_predict(args) -> int:
     cal = DepthCalibration.load(args.depth_calibration) if args.depth_calibration else None
     path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, parse_id_list(args.images),
                            parse_id_list(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
-                           progress=not args.quiet, calibration=cal)
+                           progress=not args.quiet, calibration=cal, refine=args.refine,
+                           pnp=PnPConfig(erode=args.pnp_erode))
     write_run_info(args.out, "predict", vars(args) | {"func": None}, args.box_seed)
     print(f"wrote {path}")
     return 0

@@ -27,14 +27,22 @@ class PoseModelConfig:
     decoder_fine_width: int | None = None  # channels of the finest (S/2) decoder level; None: decoder_width
                                            # (at 128 px its two 3x3 convolutions cost more than the encoder)
     num_objects: int = 1              # one output head (mask + xyz) per object
+    amodal_mask: bool = False         # also the amodal (occluded parts included) mask: the whole silhouette, which
+                                      # predict's silhouette fit of the translation needs
     patch_pnp: bool = False           # optional learned Patch-PnP head (allocentric 6D R + SITE)
-    patch_pnp_detach: bool = True     # head input detached from the maps (FACTS: end-to-end wrecks xyz early)
+    patch_pnp_detach: bool = True     # head input detached from the maps: trained end to end, its gradients
+                                      # wreck the xyz maps in a short budget (12 CPU-min: ADD 22 % vs 56 %)
     pad_scale: float = 1.5            # crop side = pad_scale * max(box w, h)
     channels_last: bool = True        # NHWC activations: oneDNN convolutions run ~25 % faster on a CPU
 
     @property
     def output_size(self) -> int:
         return self.input_size // 2
+
+    @property
+    def channels_per_object(self) -> int:
+        """Head outputs of one object: visible-mask logit, xyz (3) and, with amodal_mask, its logit."""
+        return 5 if self.amodal_mask else 4
 
     def __post_init__(self):
         if self.input_size % 32 != 0:
@@ -46,14 +54,30 @@ class PoseModelConfig:
 
 @dataclass
 class AugmentConfig:
-    """Sim-to-real image augmentation (all sampled from one torch.Generator)."""
+    """Sim-to-real image augmentation (all sampled from one torch.Generator).
+
+    The defaults are the mild jitter of the first recipes; :func:`strong_augment` gives the
+    strength of GDR-Net's public LM-O configs (colour multiply 0.6-1.4, contrast 0.5-2.2,
+    blur, additive colour shifts, coarse dropout) with photo backgrounds."""
 
     p_background: float = 1.0         # replace the background where a foreground mask is known
-    background_dir: str | None = None  # folder of images; None: procedural noise / gradients
+    background_dir: str | None = None  # folder of photos (e.g. a loop's own unlabelled training photos)
+    backgrounds: str = "procedural"   # without background_dir: procedural (colour fields + noise) | hdri
+                                      # (random crops of the real HDR photos bundled with Blender) | mixed
+    p_procedural: float = 0.25        # "mixed" / background_dir: share of procedural backgrounds
     brightness: float = 0.3
     contrast: float = 0.3
     saturation: float = 0.3
     hue: float = 0.03
+    p_multiply: float = 0.0           # colour multiply U(multiply) (per channel in half of the draws)
+    multiply: tuple[float, float] = (0.6, 1.4)
+    p_add: float = 0.0                # additive shift U(-add, add) (per channel in a third of the draws)
+    add: float = 25.0 / 255.0
+    p_contrast: float = 0.0           # linear contrast U(contrast_range) about the mean
+    contrast_range: tuple[float, float] = (0.5, 2.2)
+    p_dropout: float = 0.0            # coarse dropout: cells of dropout_cell x the crop side set to 0
+    dropout_fraction: float = 0.2     # share of cells dropped
+    dropout_cell: float = 1.0 / 13.0  # imgaug's size_percent 0.05 at GDR-Net's 256 px: a 13 x 13 grid of cells
     p_blur: float = 0.3
     blur_sigma: tuple[float, float] = (0.3, 1.2)
     noise_std: float = 0.03           # max std of additive Gaussian noise, image in [0, 1]
@@ -61,6 +85,18 @@ class AugmentConfig:
                                       # teaches the masks that not every object-like blob is the target
     distractor_scale: tuple[float, float] = (0.5, 0.9)
     enabled: bool = True
+
+    def __post_init__(self):
+        if self.backgrounds not in ("procedural", "hdri", "mixed"):
+            raise ValueError(f"augment.backgrounds must be procedural, hdri or mixed, got {self.backgrounds!r}")
+
+
+def strong_augment(**overrides) -> AugmentConfig:
+    """GDR-Net-strength augmentation (its public LM-O configs, as DeepIM / CDPN): each op with
+    probability 0.5, photo backgrounds (the bundled HDRIs, a quarter procedural)."""
+    base = dict(backgrounds="mixed", brightness=0.0, contrast=0.0, saturation=0.2, hue=0.02, p_multiply=0.5,
+                p_add=0.5, p_contrast=0.5, p_dropout=0.5, p_blur=0.5, blur_sigma=(0.2, 1.2), noise_std=0.04)
+    return AugmentConfig(**{**base, **overrides})
 
 
 @dataclass
@@ -71,6 +107,9 @@ class PoseTrainConfig:
     model: PoseModelConfig = field(default_factory=PoseModelConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     lr: float = 1e-3
+    encoder_lr: float | None = None   # the encoder's own learning rate (None: lr); an ImageNet encoder is
+                                      # fine-tuned ~10x slower than a new head, or it forgets its features
+    freeze_encoder: bool = False      # train only decoder and heads (the encoder's batch norm kept too)
     weight_decay: float = 1e-4
     batch_size: int = 32
     iterations: int = 20000           # iteration budget (used when minutes is None): results do not
@@ -90,12 +129,31 @@ class PoseTrainConfig:
     log_every: int = 20
     checkpoint_every_s: float = 120.0
     num_synth: int = 2000             # ray-cast crops per object (CAD colours, random backgrounds)
+    supersample: int = 2              # rays per pixel side of the ray-cast crops (area-averaged; 1: point samples)
+    refresh_workers: int = 0          # processes that ray cast new crops during training into the bank (each
+                                      # replaces the oldest), so that crops repeat less; 0: a fixed bank
     views: str = "sphere"             # rotations of the ray-cast crops: uniform, or "upper" (camera above the
                                       # model's xy plane: LineMOD / BOP PBR convention, model +z up)
     depth_mm: tuple[float, float] = (550.0, 1250.0)  # object distances of the ray-cast crops (LM-O range)
     workers: int = 0                  # processes that ray cast the crops (0: every core; the crops are the same)
     crops_per_instance: int = 2       # crops of each GT instance of a BOP training dataset (and of the scenes)
     scenes: SceneRenderConfig = field(default_factory=SceneRenderConfig)  # Blender scene renders (frames 0: none)
+
+    def __post_init__(self):
+        import math
+
+        # a budget of 0 divides by zero, NaN never ends and a negative one never starts
+        if self.minutes is not None and not (math.isfinite(self.minutes) and self.minutes > 0):
+            raise ValueError(f"minutes must be a finite number > 0 (or None: iterations), got {self.minutes}")
+        if self.minutes is None and self.iterations <= 0:
+            raise ValueError(f"iterations must be > 0, got {self.iterations}")
+        for name in ("lr", "encoder_lr"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        if self.supersample < 1 or self.refresh_workers < 0:
+            raise ValueError(f"supersample must be >= 1 and refresh_workers >= 0, got {self.supersample}, "
+                             f"{self.refresh_workers}")
 
 
 PRESETS = ("cpu", "gpu")
@@ -107,22 +165,28 @@ def pose_recipe(preset: str = "cpu") -> PoseTrainConfig:
     cpu: 64 px crops, 32 x 32 maps, the from-scratch half-width ResNet-18 (on 2 cores it beat the
     ImageNet-pretrained EfficientNet-Lite0 at equal time, docs/experiments.md), the Patch-PnP head
     (its translation, used by the hybrid pose, halves the depth error), 3000 ray-cast crops per
-    object from the upper hemisphere (LineMOD / BOP PBR views, model +z up), 8000 iterations of 32
-    (31-61 min on 2 cores, which ran at 70-139 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128 maps,
-    the pretrained encoder, 4000 crops per object (0.5 GB each at 256 px, in memory), batch 64,
-    30000 iterations.
+    object from the upper hemisphere (LineMOD / BOP PBR views, model +z up; lit from the camera's side,
+    2 x 2 rays per pixel), the mild augmentation over procedural backgrounds (at 1500 iterations it
+    fitted the training crops far better than GDR-Net-strength augmentation, which is
+    :func:`strong_augment`, ``--augment strong``), 8000 iterations of 32 (31-61 min on 2 cores, which
+    ran at 70-139 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128
+    maps, the pretrained encoder at GDR-Net's learning rate 1e-4 (the heads at 1e-3), GDR-Net-strength
+    augmentation over photo backgrounds, the amodal mask, 4000 crops per object (0.5 GB each at 256 px,
+    in memory), batch 64, 30000 iterations (not yet run: no GPU has been lent).
     """
     if preset == "cpu":
-        return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), num_synth=3000, views="upper",
-                               iterations=8000)
+        return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), num_synth=3000, views="upper", iterations=8000)
     if preset == "gpu":
-        return PoseTrainConfig(model=PoseModelConfig(input_size=256, backbone="efficientnet-lite0", patch_pnp=True),
-                               num_synth=4000, views="upper", iterations=30000, batch_size=64, device="cuda")
+        return PoseTrainConfig(model=PoseModelConfig(input_size=256, backbone="efficientnet-lite0", patch_pnp=True,
+                                                     amodal_mask=True),
+                               augment=strong_augment(), encoder_lr=1e-4, num_synth=4000, views="upper",
+                               iterations=30000, batch_size=64, device="cuda")
     raise ValueError(f"pose preset must be one of {PRESETS}, got {preset!r}")
 
 
 def fine_tune_config(cfg: PoseTrainConfig, init_checkpoint: str) -> PoseTrainConfig:
-    """FACTS defaults for fine-tuning on synthesised views: lr 1e-4, batch-norm statistics frozen."""
+    """Fine-tuning on synthesised views: lr 1e-4 (GDR-Net's own learning rate) and batch-norm statistics
+    frozen, so that a small, shifted data set does not move the statistics the encoder was trained with."""
     from dataclasses import replace
 
     return replace(cfg, lr=1e-4, fine_tune=True, init_checkpoint=str(init_checkpoint))

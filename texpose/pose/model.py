@@ -55,7 +55,8 @@ class PatchPnPHead(nn.Module):
 
 class PoseNet(nn.Module):
     """Built from a PoseModelConfig. forward(img (B,3,S,S), obj_index (B,) or None) -> dict with
-    mask_logits (B, 1, s, s), xyz (B, 3, s, s) and, with the head, rot6d_allo (B, 6), site (B, 3)."""
+    mask_logits (B, 1, s, s), xyz (B, 3, s, s), with amodal_mask amodal_logits (B, 1, s, s) and, with the
+    head, rot6d_allo (B, 6), site (B, 3)."""
 
     def __init__(self, cfg: PoseModelConfig, pretrained: bool = True):
         super().__init__()
@@ -70,7 +71,7 @@ class PoseNet(nn.Module):
         # a narrower finest level: d -> f channels before upsampling to it (absent when f == d)
         self.narrow = nn.Conv2d(d, f, 1) if f != d else None
         self.out_conv = conv_bn_relu(f, f)
-        self.head = nn.Conv2d(f, 4 * cfg.num_objects, 1)
+        self.head = nn.Conv2d(f, cfg.channels_per_object * cfg.num_objects, 1)
         self.patch_pnp = PatchPnPHead(cfg.output_size) if cfg.patch_pnp else None
         s = cfg.output_size
         g = (torch.arange(s, dtype=torch.float32) + 0.5) / s - 0.5
@@ -93,13 +94,16 @@ class PoseNet(nn.Module):
                 y = self.narrow(y)
             y = F.interpolate(y, size=feats[i].shape[-2:], mode="bilinear", align_corners=False)
             y = self.refine[i](y + self.lateral[i](feats[i]))
-        out = self.head(self.out_conv(y)).reshape(B, self.cfg.num_objects, 4, *y.shape[-2:])
+        out = self.head(self.out_conv(y)).reshape(B, self.cfg.num_objects, self.cfg.channels_per_object,
+                                                  *y.shape[-2:])
         if obj_index is None:
             if self.cfg.num_objects != 1:
                 raise ValueError("a multi-object PoseNet needs obj_index (B,)")
             obj_index = torch.zeros(B, dtype=torch.long, device=img.device)
         out = out[torch.arange(B, device=img.device), obj_index.long()]
-        res = {"mask_logits": out[:, :1], "xyz": torch.sigmoid(out[:, 1:])}
+        res = {"mask_logits": out[:, :1], "xyz": torch.sigmoid(out[:, 1:4])}
+        if self.cfg.amodal_mask:
+            res["amodal_logits"] = out[:, 4:5]
         if self.patch_pnp is not None:
             maps = torch.cat([res["xyz"], torch.sigmoid(res["mask_logits"])], 1)
             if self.cfg.patch_pnp_detach:

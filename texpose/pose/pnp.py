@@ -26,6 +26,7 @@ class PnPConfig:
     min_points: int = 6
     max_points: int = 1024     # subsample (evenly, deterministic) above this: time grows with N
     refine: bool = True
+    erode: int = 0             # px of the mask's border left out: there the xyz maps blur into the background
 
 
 @dataclass
@@ -37,13 +38,19 @@ class PnPResult:
 
 
 def correspondences(xyz_nocs: np.ndarray, mask_prob: np.ndarray, out_crop: ZoomCrop, nocs_box: NocsBox,
-                    threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    threshold: float = 0.5, erode: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Masked (N, 3) model points mm, (N, 2) image pixels and (N,) mask probabilities from
-    maps xyz_nocs (s, s, 3), mask_prob (s, s) on the grid of ``out_crop``."""
+    maps xyz_nocs (s, s, 3), mask_prob (s, s) on the grid of ``out_crop`` (the mask eroded by
+    ``erode`` px unless that leaves fewer than a quarter of its pixels)."""
     s = out_crop.out_size
     if xyz_nocs.shape != (s, s, 3) or mask_prob.shape != (s, s):
         raise ValueError(f"maps must be ({s}, {s}, 3) and ({s}, {s}), got {xyz_nocs.shape}, {mask_prob.shape}")
-    vv, uu = np.nonzero(mask_prob > threshold)
+    m = mask_prob > threshold
+    if erode > 0:
+        inner = cv2.erode(m.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)).astype(bool)
+        if inner.sum() >= 0.25 * m.sum():
+            m = inner
+    vv, uu = np.nonzero(m)
     uv_crop = np.stack([uu, vv], 1).astype(np.float64)
     A_inv = np.linalg.inv(out_crop.A)
     uv_img = uv_crop @ A_inv[:2, :2].T + A_inv[:2, 2]
@@ -86,5 +93,5 @@ def solve_pnp(pts_m: np.ndarray, uv: np.ndarray, cam_K: np.ndarray, cfg: PnPConf
 def pose_from_maps(xyz_nocs: np.ndarray, mask_prob: np.ndarray, out_crop: ZoomCrop, cam_K: np.ndarray,
                    nocs_box: NocsBox, cfg: PnPConfig = PnPConfig()) -> PnPResult:
     """Maps (s, s, 3) NOCS and (s, s) visible-mask probability -> T_m2c via :func:`solve_pnp`."""
-    pts, uv, w = correspondences(xyz_nocs, mask_prob, out_crop, nocs_box, cfg.mask_threshold)
+    pts, uv, w = correspondences(xyz_nocs, mask_prob, out_crop, nocs_box, cfg.mask_threshold, cfg.erode)
     return solve_pnp(pts, uv, cam_K, cfg, w)

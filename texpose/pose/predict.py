@@ -28,12 +28,15 @@ from .crops import input_and_output_crops, jitter_bbox, paste_mask
 from ..runinfo import check_device
 from .model import decode_site
 from .pnp import PnPConfig, pose_from_maps
+from .silhouette import fit_translation
 from .train import load_checkpoint, model_from_checkpoint
 
 if TYPE_CHECKING:
+    from ..geometry.mesh import Mesh
     from .calibrate import DepthCalibration
 
 POSE_MODES = ("pnp", "head", "hybrid")
+REFINE_MODES = ("silhouette", "none")
 
 
 def gt_detections(scene: BopScene, obj_ids: list[int], im_ids: list[int] | None = None, seed: int = 0,
@@ -66,11 +69,15 @@ class PosePredictor:
     """A trained PoseNet with its objects; ``predict(rgb, cam_K, bbox, obj_id)``."""
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", mode: str = "pnp",
-                 pnp: PnPConfig = PnPConfig()):
+                 pnp: PnPConfig = PnPConfig(), meshes: "dict[int, Mesh] | None" = None, refine: str = "none"):
+        """``refine``: silhouette (fit the translation to the predicted amodal mask, rotation fixed:
+        texpose.pose.silhouette; needs the model's amodal mask and ``meshes`` {obj_id: Mesh}) or none."""
         if mode not in POSE_MODES + ("auto",):
             raise ValueError(f"pose mode must be one of {POSE_MODES} or 'auto', got {mode!r}")
+        if refine not in REFINE_MODES:
+            raise ValueError(f"refine must be one of {REFINE_MODES}, got {refine!r}")
         ck = load_checkpoint(checkpoint, check_device(device))
-        self.model, objects = model_from_checkpoint(ck, device)
+        self.model, objects = model_from_checkpoint(ck, device, checkpoint)
         if mode == "auto":  # R from PnP, t from the head: the best of the three on LM-O (benchmarks/pose_modes.py)
             mode = "pnp" if self.model.patch_pnp is None else "hybrid"
         if mode != "pnp" and self.model.patch_pnp is None:
@@ -79,6 +86,16 @@ class PosePredictor:
         self.index = {o.obj_id: i for i, o in enumerate(objects)}
         self.device, self.mode, self.pnp = device, mode, pnp
         self.cfg = self.model.cfg
+        can = self.cfg.amodal_mask and meshes is not None
+        if refine == "silhouette" and not can:
+            raise DataError(f"{checkpoint}: refine 'silhouette' needs a model trained with the amodal mask "
+                            f"(model.amodal_mask) and the object meshes")
+        self.casters = {}
+        if refine == "silhouette":
+            from ..geometry.raycast import MeshRaycaster
+
+            self.casters = {o: MeshRaycaster(meshes[o]) for o in self.objects if o in meshes}
+        self.refine = refine
 
     @torch.no_grad()
     def predict_batch(self, rgb: np.ndarray, cam_K: np.ndarray, dets: list[Detection]) -> list[CropPrediction]:
@@ -89,11 +106,12 @@ class PosePredictor:
         S = self.cfg.input_size
         t0 = time.perf_counter()
         crops = [input_and_output_crops(d.bbox, S, self.cfg.pad_scale) for d in dets]
-        imgs = np.stack([c_in.warp(rgb) for c_in, _ in crops])
+        imgs = np.stack([c_in.warp(rgb, antialias=True) for c_in, _ in crops])  # as the training crops
         x = torch.from_numpy(imgs).permute(0, 3, 1, 2).float().div(255.0).to(self.device)
         oi = torch.tensor([self.index[d.obj_id] for d in dets], device=self.device)
         out = self.model(x, oi)
         prob = torch.sigmoid(out["mask_logits"])[:, 0].cpu().numpy()
+        amodal = torch.sigmoid(out["amodal_logits"])[:, 0].cpu().numpy() if "amodal_logits" in out else None
         xyz = out["xyz"].permute(0, 2, 3, 1).cpu().numpy()
         T_head = None
         if "site" in out:
@@ -117,6 +135,8 @@ class PosePredictor:
                     T = T_head[i]
             else:
                 T = T_head[i]
+            if T is not None and self.refine == "silhouette" and d.obj_id in self.casters:
+                T = fit_translation(self.casters[d.obj_id], T, c_out.K(cam_K), amodal[i])
             mask = paste_mask(prob[i] > 0.5, c_out, H, W)
             res.append(CropPrediction(T, score * d.score, mask, t_net + time.perf_counter() - t1))
         return res
@@ -192,10 +212,18 @@ def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list
                     split: str = "test", detections: list[Detection] | None = None, im_ids: list[int] | None = None,
                     obj_ids: list[int] | None = None, gt_box_seed: int = 0, device: str = "cpu",
                     mode: str = "pnp", results_name: str = "results.csv", progress: bool = True,
-                    calibration: "DepthCalibration | None" = None) -> Path:
+                    calibration: "DepthCalibration | None" = None, refine: str = "none",
+                    pnp: PnPConfig = PnPConfig()) -> Path:
     """Predict poses and masks for scenes of a BOP dataset; returns the results CSV path.
-    ``calibration``: scale the translations by its per-object depth factors (pose/calibrate.py)."""
-    pred = PosePredictor(checkpoint, device, mode)
+    ``calibration``: scale the translations by its per-object depth factors (pose/calibrate.py);
+    ``refine``: :class:`PosePredictor`'s translation refinement (the dataset's models)."""
+    meshes = None
+    if refine != "none":
+        from ..geometry.mesh import load_mesh
+
+        ids = obj_ids or load_checkpoint(checkpoint)["obj_ids"]
+        meshes = {o: load_mesh(dataset.model_path(o)) for o in ids}
+    pred = PosePredictor(checkpoint, device, mode, pnp, meshes, refine)
     obj_ids = obj_ids or sorted(pred.index)
     ests: list[PoseEstimate] = []
     for sid in scene_ids:

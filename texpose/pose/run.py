@@ -41,8 +41,9 @@ def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
 
 def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
     """File name of the ray-cast crops of a training run in its folder (reused by a fine-tune)."""
-    # v2: each crop from its own generator (synth_bank), the same with any number of workers
-    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_s{cfg.seed}_v2.npz"
+    # v2: each crop from its own generator (synth_bank), the same with any number of workers;
+    # v3: lit from the camera's side, area-sampled (ss: rays per pixel side), coverage as fg
+    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_ss{cfg.supersample}_s{cfg.seed}_v3.npz"
 
 
 def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
@@ -66,7 +67,7 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
         cfg = replace(cfg, model=PoseModelConfig(**mc))  # the caller's config stays as it was
     S = cfg.model.input_size
     objs, casters = load_objects(ds, list(cfg.obj_ids))
-    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm))
+    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample)
     rng = np.random.default_rng(cfg.seed)
     banks = []
     if cfg.num_synth > 0:
@@ -95,4 +96,16 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                                progress=progress))
     if not banks:
         raise DataError("no training data: give a train dataset or num_synth > 0")
-    return PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress).train()
+    stream = None
+    if cfg.refresh_workers > 0 and cfg.num_synth > 0:
+        from .synth import CropStream
+
+        stream = CropStream([c.mesh for c in casters], [o.syms for o in objs], cfg.num_synth, S, cfg.seed, synth,
+                            cfg.refresh_workers)
+    try:
+        trainer = PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress, stream=stream)
+    except BaseException:
+        if stream is not None:
+            stream.close()
+        raise
+    return trainer.train()

@@ -2,13 +2,18 @@
 
 Each crop is ray cast (embree, texpose.geometry.raycast) straight into the zoomed
 square of a random pose seen by a full-size camera: the CAD colours (vertex colours
-or texture) under a random Lambertian light at the S x S input grid, and the exact
-amodal mask and model coordinates at the S/2 x S/2 output grid. Random elliptic
-occluders (flat colour or noise) cut the visible mask, analytically at both grids.
-The background is left for the augmenter to replace (``fg`` marks object +
-occluders). Nothing here is photoreal: no shadows, inter-reflections or sensor
-model; use the Blender renderer (texpose render) for that. It is what lets a pose
-estimator be trained and tested in seconds.
+or texture) under a random Lambertian light from the camera's side, with
+``supersample`` x ``supersample`` rays per pixel averaged over the pixel's area (a
+camera's pixels integrate light over their area too; point samples give
+stair-cased edges that no photo has), and the exact amodal mask and model
+coordinates at the S/2 x S/2 output grid's pixel centres. Random elliptic occluders
+(flat colour or noise) cut the visible mask, analytically at both grids. The
+background is left for the augmenter to replace: ``fg`` is the per-pixel coverage
+of object + occluders (uint8, 255 = covered), so the composite has the same soft
+edges as the photo of an object in front of a background. Nothing here is
+photoreal: no shadows, inter-reflections or sensor model; use the Blender renderer
+(texpose render) for that. It is what lets a pose estimator be trained and tested
+in seconds.
 """
 from __future__ import annotations
 
@@ -47,6 +52,8 @@ class SynthConfig:
     occluder_size: tuple[float, float] = (0.1, 0.4)   # ellipse semi-axis, x crop side
     min_visible: float = 0.3                         # drop an occluder that hides more than 1 - this
     ambient: tuple[float, float] = (0.35, 0.8)
+    tint: float = 0.15                               # light colour: each channel x U(1 - tint, 1 + tint)
+    supersample: int = 2                             # rays per pixel side, averaged over the pixel (1: point samples)
     zoom_shift: float = 0.25
     zoom_scale: float = 0.25
     pad_scale: float = 1.5
@@ -111,24 +118,51 @@ def _ellipse(size: int, grid_scale: float, cx, cy, a, b, ang) -> np.ndarray:
     return ((c * dx + s * dy) / a) ** 2 + ((-s * dx + c * dy) / b) ** 2 <= 1.0
 
 
+def camera_side_light(rng: np.random.Generator) -> np.ndarray:
+    """A random unit direction from the surface towards the light, in the camera frame, on the
+    camera's side of the object (z < 0: the camera sits at the origin looking along +z)."""
+    light = rng.normal(size=3)
+    light[2] = -abs(light[2]) - 0.5
+    return light / np.linalg.norm(light)
+
+
+def lambert(normal_c: np.ndarray, light_c: np.ndarray) -> np.ndarray:
+    """Lambert's cosine term max(0, n . l) (...,) of unit normals (..., 3) lit from the unit
+    direction ``light_c`` (3,) pointing from the surface to the light, both in the camera frame."""
+    return np.clip(normal_c @ light_c, 0.0, 1.0)
+
+
+def supersample_K(cam_K: np.ndarray, ss: int) -> np.ndarray:
+    """Intrinsics of the ``ss`` x finer grid whose ``ss`` x ``ss`` blocks tile the pixels of ``cam_K``'s
+    grid (pixel centres at integers): sub-pixel centres at u - 1/2 + (j + 1/2) / ss."""
+    A = np.array([[ss, 0.0, (ss - 1) / 2.0], [0.0, ss, (ss - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return A @ np.asarray(cam_K, dtype=np.float64)
+
+
+def box_down(x: np.ndarray, ss: int) -> np.ndarray:
+    """Mean over ``ss`` x ``ss`` blocks: (H * ss, W * ss, ...) -> (H, W, ...)."""
+    if ss == 1:
+        return x.astype(np.float64)
+    H, W = x.shape[0] // ss, x.shape[1] // ss
+    return x.reshape(H, ss, W, ss, *x.shape[2:]).mean(axis=(1, 3))
+
+
 def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbox_xywh, input_size: int,
                 nocs_box: NocsBox, rng: np.random.Generator, cfg: SynthConfig,
                 syms: np.ndarray | None = None) -> dict:
-    """One labelled crop around ``bbox_xywh`` (already jittered if wanted)."""
-    S = input_size
+    """One labelled crop around ``bbox_xywh`` (already jittered if wanted): rgb (S, S, 3) uint8 (the
+    colour where something covers the pixel), fg (S, S) uint8 coverage, mask / mask_visib (s, s) bool
+    and xyz (s, s, 3) at the output grid's pixel centres, K_crop, T_m2c (the symmetry equivalent)."""
+    S, ss = input_size, max(int(cfg.supersample), 1)
     crop_in, crop_out = input_and_output_crops(bbox_xywh, S, cfg.pad_scale)
-    gb = caster.render(T_m2c, crop_in.K(cam_K), S, S, with_color=True)
-    light = rng.normal(size=3)
-    light[2] = -abs(light[2]) - 0.5          # towards the camera side
-    light /= np.linalg.norm(light)
+    gb = caster.render(T_m2c, supersample_K(crop_in.K(cam_K), ss), S * ss, S * ss, with_color=True)
+    light = camera_side_light(rng)
     amb = rng.uniform(*cfg.ambient)
-    lam = np.clip(-(gb.normal_c @ light), 0.0, 1.0)
-    shade = amb + (1.0 - amb) * lam
-    tint = rng.uniform(0.85, 1.15, size=3)
-    rgb = np.clip(gb.color * shade[..., None] * tint, 0, 1)
-    rgb = np.where(gb.hit[..., None], rgb, 0.0)
+    shade = amb + (1.0 - amb) * lambert(gb.normal_c, light)
+    tint = rng.uniform(1.0 - cfg.tint, 1.0 + cfg.tint, size=3)
+    sub = np.where(gb.hit[..., None], np.clip(gb.color * shade[..., None] * tint, 0, 1), 0.0)
+    cover = gb.hit
     mask_full, xyz = xyz_targets(caster, T_m2c, cam_K, crop_out, nocs_box, syms)
-    occ_in = np.zeros((S, S), bool)
     occ_out = np.zeros_like(mask_full)
     if rng.uniform() < cfg.p_occluder:
         a, b = rng.uniform(*cfg.occluder_size, size=2) * S
@@ -144,13 +178,18 @@ def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbo
         else:
             col = rng.uniform(0, 1, size=(S, S, 3))
         if (mask_full & ~occ_out).sum() >= cfg.min_visible * mask_full.sum():
-            occ_in = _ellipse(S, 1.0, cx, cy, a, b, ang)
-            rgb = np.where(occ_in[..., None], col, rgb)
+            occ = _ellipse(S * ss, 1.0 / ss, cx, cy, a, b, ang)
+            sub = np.where(occ[..., None], np.repeat(np.repeat(col, ss, 0), ss, 1), sub)
+            cover = cover | occ
         else:  # it would hide too much of the object: no occluder (the random draws stay the same)
             occ_out = np.zeros_like(mask_full)
+    alpha = box_down(cover.astype(np.float64), ss)
+    # the colour of what covers the pixel (not premultiplied): the augmenter composites
+    # fg * rgb + (1 - fg) * background, which then equals the area average over the pixel
+    rgb = box_down(sub, ss) / np.maximum(alpha, 1e-6)[..., None]
     T_sym, _ = symmetric_equivalent(T_m2c, syms)
-    return dict(rgb=(rgb * 255 + 0.5).astype(np.uint8), fg=gb.hit | occ_in, mask_visib=mask_full & ~occ_out,
-                mask=mask_full, xyz=xyz, K_crop=crop_in.K(cam_K), T_m2c=T_sym)
+    return dict(rgb=(np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8), fg=(alpha * 255 + 0.5).astype(np.uint8),
+                mask_visib=mask_full & ~occ_out, mask=mask_full, xyz=xyz, K_crop=crop_in.K(cam_K), T_m2c=T_sym)
 
 
 def _one_crop(caster: MeshRaycaster, box: NocsBox, input_size: int, rng: np.random.Generator, cfg: SynthConfig,
@@ -212,3 +251,60 @@ def synth_bank(meshes: list[Mesh], syms: list[np.ndarray | None], n: int, input_
         with mp.get_context("fork").Pool(workers, _init_worker, args) as pool:  # fork: meshes are not re-sent
             recs = list(tqdm(pool.imap(_crop_job, items, chunksize=16), **bar))
     return _bank(recs, np.array([i for i, _ in items], np.int64))
+
+
+def _stream_worker(queue, meshes, syms, input_size, cfg, seed, start, worker, workers):
+    """Crops k = start + worker, start + worker + workers, ... of every object in turn, forever (until the
+    parent ends it); each from ``default_rng([seed, i, k])``, as :func:`synth_bank` draws crop k."""
+    _init_worker(meshes, syms, input_size, cfg, seed)
+    k = start + worker
+    while True:
+        for i in range(len(meshes)):
+            queue.put((i, _crop_job((i, k))))
+        k += workers
+
+
+class CropStream:
+    """Fresh ray-cast crops while a model trains: ``workers`` processes cast crops ``start``, ``start`` + 1,
+    ... of each object (beyond a :func:`synth_bank` of ``start`` crops per object) into a bounded queue;
+    :meth:`refresh` writes what has arrived over the oldest crops of the same object in the bank. The
+    crops are the same on every machine; which step sees which crop depends on the machine's speed."""
+
+    def __init__(self, meshes: list[Mesh], syms: list[np.ndarray | None], start: int, input_size: int, seed: int,
+                 cfg: SynthConfig = SynthConfig(), workers: int = 1, queue_size: int = 256):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")  # the meshes are not re-sent
+        self.queue = ctx.Queue(queue_size)
+        self.start, self.n_objects = start, len(meshes)
+        self.count = np.zeros(len(meshes), np.int64)
+        self.procs = [ctx.Process(target=_stream_worker, daemon=True,
+                                  args=(self.queue, meshes, syms, input_size, cfg, seed, start, w, workers))
+                      for w in range(workers)]
+        for p in self.procs:
+            p.start()
+
+    def refresh(self, bank: CropBank, max_crops: int = 64) -> int:
+        """Replace up to ``max_crops`` crops of ``bank`` (its first ``start`` x objects rows: the ray-cast
+        bank, object-major) by arrived ones; returns how many."""
+        import queue as q
+
+        n = 0
+        while n < max_crops:
+            try:
+                i, rec = self.queue.get_nowait()
+            except q.Empty:
+                break
+            row = i * self.start + int(self.count[i] % self.start)
+            for key, v in rec.items():
+                getattr(bank, key)[row] = v
+            self.count[i] += 1
+            n += 1
+        return n
+
+    def close(self) -> None:
+        for p in self.procs:
+            p.terminate()
+        for p in self.procs:
+            p.join(timeout=5)
+        self.queue.close()

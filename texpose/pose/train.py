@@ -1,12 +1,14 @@
 """Training of PoseNet on crop banks: losses, schedule, checkpoints, resume.
 
-Losses (GDR-Net): BCE on the visible mask, L1 on NOCS xyz inside the visible GT
-mask (targets are symmetry-aware, see texpose.pose.crops); with the optional
+Losses (GDR-Net): BCE on the visible mask (and on the amodal one, with
+``model.amodal_mask``), L1 on NOCS xyz inside the visible GT mask (targets are symmetry-aware, see texpose.pose.crops); with the optional
 Patch-PnP head, L1 on SITE and a point-matching loss on the rotation (model box
 corners in NOCS units). Schedule: AdamW, lr flat for ``flat_fraction`` of the
 budget, then cosine to 0 exactly at the budget, the budget being the iteration
-count or, with ``minutes``, wall-clock time (FACTS: ending the anneal exactly at
-the budget roughly doubled ADD at 12 min).
+count or, with ``minutes``, wall-clock time (measured on 2 cores: ending the anneal
+exactly at the budget roughly doubled ADD at 12 min). With ``encoder_lr`` the encoder
+has its own parameter group (its share of the schedule); ``freeze_encoder`` trains
+the rest only.
 """
 from __future__ import annotations
 
@@ -47,11 +49,13 @@ def freeze_batchnorm(model: torch.nn.Module) -> None:
 
 
 def batch_tensors(bank: CropBank, idx: np.ndarray, device: str) -> dict[str, torch.Tensor]:
-    """Crop bank rows -> tensors: img (B, 3, S, S) in [0, 1], fg (B, S, S) or None, mask_visib (B, 1, s, s),
+    """Crop bank rows -> tensors: img (B, 3, S, S) in [0, 1], fg (B, S, S) coverage in [0, 1] or None,
+    mask_visib (B, 1, s, s),
     xyz (B, 3, s, s), K_crop (B, 3, 3), T_m2c (B, 4, 4), obj_index (B,)."""
     t = {"img": torch.from_numpy(bank.rgb[idx]).permute(0, 3, 1, 2).float() / 255.0,
-         "fg": None if bank.fg is None else torch.from_numpy(bank.fg[idx]),
+         "fg": None if bank.fg is None else torch.from_numpy(bank.fg[idx]).float() / 255.0,
          "mask_visib": torch.from_numpy(bank.mask_visib[idx]).float().unsqueeze(1),
+         "mask": torch.from_numpy(bank.mask[idx]).float().unsqueeze(1),
          "xyz": torch.from_numpy(bank.xyz[idx]).permute(0, 3, 1, 2).float(),
          "K_crop": torch.from_numpy(bank.K_crop[idx]).float(),
          "T_m2c": torch.from_numpy(bank.T_m2c[idx]).float(),
@@ -67,6 +71,9 @@ def pose_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], cf
     loss_xyz = ((out["xyz"] - batch["xyz"]).abs() * m).sum() / (3 * m.sum()).clamp_min(1.0)
     terms = {"mask": loss_mask, "xyz": loss_xyz}
     total = cfg.w_mask * loss_mask + cfg.w_xyz * loss_xyz
+    if "amodal_logits" in out:
+        terms["amodal"] = F.binary_cross_entropy_with_logits(out["amodal_logits"], batch["mask"])
+        total = total + cfg.w_mask * terms["amodal"]
     if "site" in out and objects is not None:
         diag = torch.tensor([objects[i].nocs.diag for i in batch["obj_index"].tolist()], dtype=out["site"].dtype,
                             device=out["site"].device)
@@ -149,7 +156,9 @@ class PoseTrainer(BudgetTrainer):
     stage, unit, postfix_keys = "train-pose", "crops", ("total", "xyz", "mask")
 
     def __init__(self, cfg: PoseTrainConfig, objects: list[ObjectModel], bank: CropBank, out_dir: str | Path,
-                 resume: bool = True, progress: bool = True):
+                 resume: bool = True, progress: bool = True, stream=None):
+        """``stream``: a :class:`texpose.pose.synth.CropStream` that refreshes the bank's ray-cast rows
+        during training (closed when training ends)."""
         if [o.obj_id for o in objects] != list(cfg.obj_ids):
             raise ValueError(f"objects {[o.obj_id for o in objects]} do not match cfg.obj_ids {cfg.obj_ids}")
         if len(bank) == 0:
@@ -157,17 +166,21 @@ class PoseTrainer(BudgetTrainer):
         if bank.rgb.shape[1] != cfg.model.input_size:
             raise ValueError(f"crops are {bank.rgb.shape[1]} px, the model expects {cfg.model.input_size}")
         check_device(cfg.device)
-        self.cfg, self.objects, self.bank = cfg, objects, bank
+        from dataclasses import replace
+
+        # the model's head count follows the objects; the caller's config stays as it was
+        cfg = replace(cfg, model=replace(cfg.model, num_objects=len(cfg.obj_ids)))
+        self.cfg, self.objects, self.bank, self.stream = cfg, objects, bank, stream
+        self.refreshed = 0
         self.out = Path(out_dir)
         self.progress = progress
-        cfg.model.num_objects = len(cfg.obj_ids)
         ck = self.out / CKPT_NAME
         from_checkpoint = (resume and ck.is_file()) or bool(cfg.init_checkpoint)
         with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the global RNG
             torch.manual_seed(cfg.seed)
             self.model = PoseNet(cfg.model, pretrained=not from_checkpoint).to(cfg.device)
         # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+        self.opt = torch.optim.AdamW(self.param_groups(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.augment = Augmenter(cfg.augment)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
@@ -178,6 +191,20 @@ class PoseTrainer(BudgetTrainer):
         elif cfg.init_checkpoint:
             self._load_state(load_checkpoint(cfg.init_checkpoint, cfg.device), full=False)
 
+    def param_groups(self) -> list[dict]:
+        """The encoder's parameters at ``encoder_lr`` (none with ``freeze_encoder``), the rest at ``lr``;
+        each group's ``lr_scale`` is its share of the scheduled learning rate."""
+        cfg = self.cfg
+        enc = list(self.model.encoder.parameters())
+        ids = {id(q) for q in enc}
+        rest = [q for q in self.model.parameters() if id(q) not in ids]
+        if cfg.freeze_encoder:
+            for q in enc:
+                q.requires_grad_(False)
+            return [{"params": rest, "lr_scale": 1.0}]
+        scale = 1.0 if cfg.encoder_lr is None else cfg.encoder_lr / cfg.lr
+        return [{"params": enc, "lr_scale": scale}, {"params": rest, "lr_scale": 1.0}]
+
     def _load_state(self, ck: dict, full: bool) -> None:
         if ck["obj_ids"] != list(self.cfg.obj_ids):
             raise DataError(f"checkpoint objects {ck['obj_ids']} differ from {self.cfg.obj_ids}")
@@ -187,7 +214,11 @@ class PoseTrainer(BudgetTrainer):
             raise DataError(f"checkpoint network does not match the configured one "
                             f"({ck['model_config']} vs {to_jsonable(self.cfg.model)}): {str(e)[:200]}") from None
         if full:
-            self.opt.load_state_dict(ck["optimizer"])
+            try:
+                self.opt.load_state_dict(ck["optimizer"])
+            except ValueError as e:  # parameter groups of another encoder_lr / freeze_encoder setting
+                raise DataError(f"{self.out / CKPT_NAME}: its optimiser state does not fit this run's settings "
+                                f"({e}); resume with the settings it was trained with, or --no-resume") from None
             self.iteration, self.elapsed = ck["iteration"], ck["elapsed"]
             self.history = ck.get("history", [])
             if "rng" in ck:
@@ -210,12 +241,16 @@ class PoseTrainer(BudgetTrainer):
         self.model.train()
         if cfg.fine_tune:
             freeze_batchnorm(self.model)
+        elif cfg.freeze_encoder:
+            freeze_batchnorm(self.model.encoder)
+        if self.stream is not None:
+            self.refreshed += self.stream.refresh(self.bank)
         idx = self.rng.integers(0, len(self.bank), cfg.batch_size)
         b = batch_tensors(self.bank, idx, "cpu")
         b["img"] = self.augment(b["img"], b["fg"], self.gen)  # on CPU: the generator lives there
         b = {k: (v.to(cfg.device) if v is not None else None) for k, v in b.items()}
         for g in self.opt.param_groups:
-            g["lr"] = cfg.lr * lr_factor(self.progress_fraction(), cfg.flat_fraction)
+            g["lr"] = cfg.lr * g.get("lr_scale", 1.0) * lr_factor(self.progress_fraction(), cfg.flat_fraction)
         out = self.model(b["img"], b["obj_index"])
         terms = pose_losses(out, b, cfg, self.objects)
         self.opt.zero_grad(set_to_none=True)
@@ -225,6 +260,16 @@ class PoseTrainer(BudgetTrainer):
 
     def run_info_extra(self) -> dict:
         return {"n_crops": len(self.bank), "parameters": count_parameters(self.model)}
+
+    def train(self) -> Path:
+        try:
+            path = super().train()
+        finally:
+            if self.stream is not None:
+                self.stream.close()
+        if self.stream is not None:
+            write_json(self.out / "crop_stream.json", {"fresh_crops": self.refreshed, "bank": len(self.bank)})
+        return path
 
 
 def plot_history(history: list[dict], path: str | Path) -> None:
@@ -238,7 +283,7 @@ def plot_history(history: list[dict], path: str | Path) -> None:
 
     it = [h["iteration"] for h in history]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    for k in ("total", "mask", "xyz", "rot", "site", "heat", "size", "offset"):
+    for k in ("total", "mask", "amodal", "xyz", "rot", "site", "heat", "size", "offset"):
         if k in history[0]:
             ax.plot(it, [h[k] for h in history], label=k)
     ax.set_yscale("log")
@@ -275,11 +320,25 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
     return ck
 
 
-def model_from_checkpoint(ck: dict, device: str = "cpu") -> tuple[PoseNet, list[ObjectModel]]:
+def model_from_checkpoint(ck: dict, device: str = "cpu", source: str | Path = "pose checkpoint"
+                          ) -> tuple[PoseNet, list[ObjectModel]]:
+    """The network and objects of a loaded checkpoint; ``source`` (its file) names it in errors."""
     mc = dict(ck["model_config"])
     mc["blocks"] = tuple(mc["blocks"])
-    model = PoseNet(PoseModelConfig(**mc), pretrained=False).to(device)  # the weights are the checkpoint's
-    model.load_state_dict(ck["model"])
+    try:
+        model = PoseNet(PoseModelConfig(**mc), pretrained=False).to(device)  # the weights are the checkpoint's
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{source}: bad model_config ({e})") from None
+    try:
+        res = model.load_state_dict(ck["model"], strict=False)
+    except RuntimeError as e:  # shapes differ: torch lists each "size mismatch for KEY: ..." on its own line
+        lines = [ln.strip() for ln in str(e).splitlines() if "size mismatch" in ln]
+        raise DataError(f"{source}: its weights do not match its model_config: "
+                        f"{'; '.join(lines[:4]) or str(e)[:300]}") from None
+    bad = [f"missing {k}" for k in res.missing_keys] + [f"unexpected {k}" for k in res.unexpected_keys]
+    if bad:
+        raise DataError(f"{source}: its weights do not match its model_config: {', '.join(bad[:6])}"
+                        f"{' ...' if len(bad) > 6 else ''}")
     model.eval()
     return model, [ObjectModel.from_dict(d) for d in ck["objects"]]
 
@@ -294,7 +353,8 @@ def select_objects(ck: dict, obj_ids: list[int]) -> dict:
     if missing or not obj_ids:
         raise DataError(f"the pose model knows objects {known}; {missing or 'no object'} asked for")
     idx = [known.index(o) for o in obj_ids]
-    ch = torch.tensor([4 * i + c for i in idx for c in range(4)])  # head output: (objects, 4) channels
+    per = 5 if ck["model_config"].get("amodal_mask") else 4  # head output: (objects, per) channels
+    ch = torch.tensor([per * i + c for i in idx for c in range(per)])
     model = dict(ck["model"])
     model["head.weight"], model["head.bias"] = model["head.weight"][ch], model["head.bias"][ch]
     objects = {d["obj_id"]: d for d in ck["objects"]}

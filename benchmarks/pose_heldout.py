@@ -1,0 +1,180 @@
+"""The pose estimator on its own training distribution first, then on photos (issue 38).
+
+    python benchmarks/pose_heldout.py [--obj-ids 5,9] [--iterations 3000] [--set KEY=JSON ...]
+                                      [--recipe cpu|old] [--heldout-frames 80] [--label L] [--out DIR]
+
+(1) Held-out renders: ``--heldout-frames`` Blender scene frames (the ``hdri`` recipe that the scene
+    renders of training use, CAD colours, one object a frame seen from the upper hemisphere at LM-O's
+    distances, random occluders) at poses of a seed no training run uses (777), rendered once and
+    cached in OUT/heldout/.
+(2) One model of the objects trained with `texpose train-pose`'s recipe (``--recipe old``: the
+    settings before issue 38: mild augmentation, procedural backgrounds, one learning rate), with
+    ``--set`` overrides (PoseTrainConfig keys, e.g. ``augment.p_dropout=0``, ``num_synth=1000``), for
+    ``--iterations`` (the same compute for every variant), in OUT/<label>/.
+(3) Per object, on the held-out renders and on LM-O scene 2's photos (../shared/data/lmo), both from
+    the jittered GT amodal boxes of every benchmark (seed 0): ADD(-S), median rotation error, median
+    |z_pred / z_gt - 1|, proj-2D; OUT/<label>/summary.json and markdown tables.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
+NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox*", 11: "glue*", 12: "holepuncher"}
+COLS = (("add_s_recall", "ADD(-S) %", 100, ".1f"), ("median_re_deg", "median rot. error, deg", 1, ".1f"),
+        ("median_depth_error", "median depth error, %", 100, ".2f"), ("proj2d_recall", "proj-2D %", 100, ".1f"))
+HELDOUT_SEED = 777
+
+
+def old_recipe(cfg):
+    """The recipe before issue 38's changes, on today's code where a switch exists for it (mild
+    augmentation over procedural backgrounds, point-sampled crops, no amodal mask, one learning rate,
+    a fixed bank); what has no switch stays as today's code has it (the light on the camera's side,
+    photos prefiltered in predict)."""
+    from texpose.pose.config import AugmentConfig
+
+    kw = {}
+    fields = getattr(type(cfg), "__dataclass_fields__", {})
+    if "encoder_lr" in fields:
+        kw["encoder_lr"] = None
+    if "supersample" in fields:
+        kw["supersample"] = 1
+    if "refresh_workers" in fields:
+        kw["refresh_workers"] = 0
+    if "amodal_mask" in getattr(type(cfg.model), "__dataclass_fields__", {}):
+        kw["model"] = replace(cfg.model, amodal_mask=False)
+    return replace(cfg, augment=AugmentConfig(), **kw)
+
+
+def heldout_dataset(obj_ids: list[int], frames: int, out: Path, threads) -> Path:
+    from texpose.data.bop import BopDataset
+    from texpose.pose.config import PoseTrainConfig
+    from texpose.pose.scenes import SceneRenderConfig, render_scenes
+
+    # one object a frame: the renders' other objects take random rotations, the training views (and
+    # LineMOD's) come from the upper hemisphere; the random occluders stay
+    cfg = SceneRenderConfig(frames=frames, objects=list(obj_ids), objects_per_frame=1, cache_dir=str(out / "heldout"))
+    root = render_scenes(BopDataset(LMO), obj_ids, cfg, PoseTrainConfig().depth_mm, HELDOUT_SEED, out, threads)
+    for name in ("models", "models_eval"):  # the metrics read the CAD models beside the renders
+        if not (root / name).exists() and (LMO / name).is_dir():
+            (root / name).symlink_to(LMO / name, target_is_directory=True)
+    return root
+
+
+def variants(ck: Path) -> dict[str, dict]:
+    """The ways of turning the maps into a pose that this model supports (predict's keyword arguments)."""
+    import inspect
+
+    import torch
+    from texpose.pose.predict import predict_dataset
+
+    mc = torch.load(ck, map_location="cpu", weights_only=False)["model_config"]
+    out = {"hybrid": {"mode": "hybrid"}, "pnp": {"mode": "pnp"}}
+    if "refine" in inspect.signature(predict_dataset).parameters:  # today's code (the old one has neither)
+        from texpose.pose.pnp import PnPConfig
+
+        out = {k: {**v, "refine": "none"} for k, v in out.items()}
+        out["pnp, eroded 1 px"] = {"mode": "pnp", "refine": "none", "pnp": PnPConfig(erode=1)}
+        if mc.get("amodal_mask"):
+            out["hybrid + silhouette"] = {"mode": "hybrid", "refine": "silhouette"}
+            out["pnp + silhouette"] = {"mode": "pnp", "refine": "silhouette"}
+    return out
+
+
+def evaluate_on(ck: Path, ds, scene_id: int, split: str, obj_ids: list[int], out: Path) -> dict:
+    from texpose.data.results import read_results
+    from texpose.eval.evaluate import EvalConfig, evaluate
+    from texpose.pose.predict import predict_dataset
+
+    res_all = {}
+    for name, kw in variants(ck).items():
+        t0 = time.perf_counter()
+        res = predict_dataset(ck, ds, [scene_id], out / name.replace(" ", "_").replace(",", ""), split=split,
+                              obj_ids=obj_ids, progress=False, **kw)
+        dt = time.perf_counter() - t0
+        ests = read_results(res)
+        rep = evaluate(ds, ests, EvalConfig(split=split, scene_ids=[scene_id], obj_ids=obj_ids)).to_json()
+        res_all[name] = {"per_object": rep["per_object"], "predict_s": dt, "n_estimates": len(ests)}
+    return res_all
+
+
+def markdown(per_object: dict, title: str) -> str:
+    lines = [f"**{title}**", "", "| object | " + " | ".join(c[1] for c in COLS) + " | n |",
+             "|" + "---|" * (len(COLS) + 2)]
+    keys = sorted(per_object, key=int)
+    for k in keys + ["mean"]:
+        if k == "mean":
+            r = {c[0]: float(np.nanmean([per_object[j][c[0]] for j in keys])) for c in COLS}
+            r["n"], name = sum(per_object[j]["n"] for j in keys), f"**mean of {len(keys)}**"
+        else:
+            r, name = per_object[k], f"{NAMES.get(int(k), k)} ({k})"
+        lines.append(f"| {name} | " + " | ".join(format(r[c[0]] * c[2], c[3]) for c in COLS) + f" | {r['n']} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    global LMO
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--obj-ids", default="5,9")
+    ap.add_argument("--iterations", type=int, default=3000)
+    ap.add_argument("--recipe", choices=["cpu", "old"], default="cpu")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="PoseTrainConfig overrides")
+    ap.add_argument("--heldout-frames", type=int, default=80)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--label", default=None)
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench_pose_heldout"))
+    ap.add_argument("--dataset", default=None, help="the BOP dataset of the models and photos (LM-O)")
+    args = ap.parse_args(argv)
+    LMO = Path(args.dataset).resolve() if args.dataset else LMO
+
+    from texpose.config import from_dict, merge, parse_overrides
+    from texpose.data.bop import BopDataset
+    from texpose.pose.config import PoseTrainConfig, pose_recipe
+    from texpose.pose.run import train_pose
+    from texpose.runinfo import set_threads, to_jsonable
+
+    threads = set_threads(args.threads)
+    out = Path(args.out)
+    obj_ids = [int(x) for x in args.obj_ids.split(",")]
+    cfg = pose_recipe("cpu")
+    if args.recipe == "old":
+        cfg = old_recipe(cfg)
+    cfg = from_dict(PoseTrainConfig, merge(to_jsonable(cfg), parse_overrides(args.set)), where="--set")
+    cfg = replace(cfg, obj_ids=obj_ids, model=replace(cfg.model, num_objects=len(obj_ids)), seed=args.seed,
+                  threads=threads, iterations=args.iterations)
+    label = args.label or f"{args.recipe}_{args.iterations}it_s{args.seed}"
+    run = out / label
+    held_root = heldout_dataset(obj_ids, args.heldout_frames, out, threads)
+    t0 = time.perf_counter()
+    ck = train_pose(cfg, LMO, run, resume=True, progress=True)
+    wall = time.perf_counter() - t0
+    hist = json.loads((run / "history.json").read_text())
+    held = evaluate_on(ck, BopDataset(held_root), 0, "train_pbr", obj_ids, run / "pred_heldout")
+    photos = evaluate_on(ck, BopDataset(LMO), 2, "test", obj_ids, run / "pred_lmo")
+    summary = {"label": label, "config": to_jsonable(cfg), "threads": threads, "heldout_root": str(held_root),
+               "train_s": float(hist[-1]["elapsed_s"]), "wall_s_this_call": wall,
+               "crops_per_s": float(np.median([h["crops_per_s"] for h in hist])), "heldout": held, "lmo": photos}
+    (run / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    for name in held:
+        print(markdown(held[name]["per_object"], f"{label}, {name}: held-out Blender renders "
+                                                  f"({args.heldout_frames} frames)"))
+        print()
+        print(markdown(photos[name]["per_object"], f"{label}, {name}: LM-O scene 2 photos"))
+        print(f"prediction {held[name]['predict_s'] / max(held[name]['n_estimates'], 1) * 1000:.0f} ms per "
+              f"held-out crop\n")
+    print(f"training {summary['train_s'] / 60:.1f} min, {summary['crops_per_s']:.0f} crops/s (median)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
