@@ -72,3 +72,23 @@ def pretrained(scene):
     cfg = PretrainConfig(iters=250, rays=768, n_views=24, view_size=40, progress=False,
                          field=FieldConfig(geo_depth=4, geo_width=64, geo_skip=2, head_depth=2, head_width=64))
     return pretrain_geometry(cad, cfg)
+
+
+def write_tiny_bop(scene, root, poses_path, n: int = 3):
+    """A BOP dataset at ``root`` of the first ``n`` photos of the generated object (its true colours as
+    the model) and their noisy poses at ``poses_path`` (scene_gt layout), for the learn-texture CLI."""
+    from texpose.data.bop import CameraInfo, GTPose, SceneCamera, write_camera, write_scene_camera, write_scene_gt
+    from texpose.data.io import write_image
+
+    cad, real, imgs, T_gt, T_noisy = scene
+    tm = trimesh.Trimesh(real.vertices, real.faces, vertex_colors=(real.vertex_colors * 255).astype(np.uint8),
+                         process=False)
+    (root / "models").mkdir(parents=True)
+    tm.export(root / "models" / "obj_000001.ply")
+    write_camera(root / "camera.json", CameraInfo(IMG_W, IMG_H, CAM_K[0, 0], CAM_K[1, 1], CAM_K[0, 2], CAM_K[1, 2]))
+    sc = root / "test" / "000001"
+    write_scene_camera(sc / "scene_camera.json", {i: SceneCamera(CAM_K) for i in range(n)})
+    for i in range(n):
+        write_image(sc / "rgb" / f"{i:06d}.png", imgs[i])
+    write_scene_gt(poses_path, {i: [GTPose(1, T_noisy[i])] for i in range(n)})
+    return root

@@ -1,15 +1,12 @@
 """Checkpoints that cannot be used (damaged, not a texture field, trained on other images or another
 geometry): `texpose learn-texture` says so in one line naming the file, no traceback."""
-import numpy as np
 import pytest
-import trimesh
 
 from texpose.cli import main
-from texpose.data.bop import CameraInfo, GTPose, SceneCamera, write_camera, write_scene_camera, write_scene_gt
-from texpose.data.io import DataError, write_image
+from texpose.data.io import DataError
 from texpose.texture.trainer import load_pretrained
 
-from conftest import CAM_K, IMG_H, IMG_W
+from conftest import write_tiny_bop
 
 TINY = ["--pretrain-iters", "2", "--iters", "2", "--crop-size", "32", "--batch-images", "2", "--geo-width", "16",
         "--head-width", "16", "--threads", "1"]
@@ -18,18 +15,7 @@ TINY = ["--pretrain-iters", "2", "--iters", "2", "--crop-size", "32", "--batch-i
 @pytest.fixture
 def tiny_bop(scene, tmp_path):
     """A BOP dataset of three photos of the generated object and the learn-texture arguments for it."""
-    cad, real, imgs, T_gt, T_noisy = scene
-    root = tmp_path / "ds"
-    tm = trimesh.Trimesh(real.vertices, real.faces, vertex_colors=(real.vertex_colors * 255).astype(np.uint8),
-                         process=False)
-    (root / "models").mkdir(parents=True)
-    tm.export(root / "models" / "obj_000001.ply")
-    write_camera(root / "camera.json", CameraInfo(IMG_W, IMG_H, CAM_K[0, 0], CAM_K[1, 1], CAM_K[0, 2], CAM_K[1, 2]))
-    sc = root / "test" / "000001"
-    write_scene_camera(sc / "scene_camera.json", {i: SceneCamera(CAM_K) for i in range(3)})
-    for i in range(3):
-        write_image(sc / "rgb" / f"{i:06d}.png", imgs[i])
-    write_scene_gt(tmp_path / "poses.json", {i: [GTPose(1, T_noisy[i])] for i in range(3)})
+    root = write_tiny_bop(scene, tmp_path / "ds", tmp_path / "poses.json")
     return ["learn-texture", "--dataset", str(root), "--scene-id", "1", "--obj-id", "1", "--poses",
             str(tmp_path / "poses.json"), *TINY]
 

@@ -5,10 +5,8 @@ import os
 import numpy as np
 import pytest
 import torch
-import trimesh
 
-from texpose.data.bop import CameraInfo, GTPose, SceneCamera, write_camera, write_scene_camera, write_scene_gt
-from texpose.data.io import read_json, write_image
+from texpose.data.io import read_json
 from texpose.geometry.raycast import MeshRaycaster
 from texpose.texture.cli import add_learn_texture_parser
 from texpose.texture.data import TextureDataset
@@ -16,7 +14,7 @@ from texpose.texture.field import load_texture_field
 from texpose.texture.renders import render_view
 from texpose.texture.trainer import TextureConfig, TextureTrainer
 
-from conftest import CAM_K, IMG_H, IMG_W
+from conftest import CAM_K, write_tiny_bop
 
 CROP = 32
 
@@ -78,17 +76,7 @@ def test_resume_continues_where_it_stopped(pretrained, scene, tmp_path):
 
 def test_cli_on_a_tiny_bop_dataset(scene, tmp_path, caplog):
     cad, real, imgs, T_gt, T_noisy = scene
-    root = tmp_path / "ds"
-    tm = trimesh.Trimesh(real.vertices, real.faces, vertex_colors=(real.vertex_colors * 255).astype(np.uint8),
-                         process=False)
-    (root / "models").mkdir(parents=True)
-    tm.export(root / "models" / "obj_000001.ply")
-    write_camera(root / "camera.json", CameraInfo(IMG_W, IMG_H, CAM_K[0, 0], CAM_K[1, 1], CAM_K[0, 2], CAM_K[1, 2]))
-    sc = root / "test" / "000001"
-    write_scene_camera(sc / "scene_camera.json", {i: SceneCamera(CAM_K) for i in range(3)})
-    for i in range(3):
-        write_image(sc / "rgb" / f"{i:06d}.png", imgs[i])
-    write_scene_gt(tmp_path / "initial_poses.json", {i: [GTPose(1, T_noisy[i])] for i in range(3)})
+    root = write_tiny_bop(scene, tmp_path / "ds", tmp_path / "initial_poses.json")
     p = argparse.ArgumentParser()
     add_learn_texture_parser(p.add_subparsers())
     out = tmp_path / "out"
