@@ -24,10 +24,14 @@ LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 
 def old_crop(caster, T, K, bbox, S, box, rng, cfg):
     """The crop as the code before issue 38 shaded it: -(n . l) with l on the camera side is <= 0 on
-    every camera-facing surface, so only the ambient term remained; point samples."""
+    every camera-facing surface, so only its random ambient factor remained; one ray per pixel."""
+    import numpy as np
+
     from texpose.pose.synth import render_crop
 
-    rec = render_crop(caster, T, K, bbox, S, box, rng, replace(cfg, supersample=1, ambient=(cfg.ambient[0],) * 2))
+    rec = render_crop(caster, T, K, bbox, S, box, rng, replace(cfg, supersample=1, ambient=(1.0, 1.0)))
+    amb = rng.uniform(*cfg.ambient)  # the unlit colour times the ambient term alone
+    rec["rgb"] = (rec["rgb"].astype(np.float64) * amb + 0.5).astype(np.uint8)
     return rec
 
 
