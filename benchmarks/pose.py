@@ -108,36 +108,48 @@ def main(argv=None) -> int:
     return 0
 
 
-def sim_eval(ck, bank, obj, pts, mode) -> dict:
-    """ADD(-S) recall of the model on held-out ray-cast crops (crop-space PnP, random backgrounds)."""
+def sim_eval(ck, bank, obj, pts, mode, caster=None, obj_index: int = 0, batch: int = 100) -> dict:
+    """The model on ray-cast crops in their own camera (crop-space PnP, procedural backgrounds, no colour
+    jitter): ADD(-S) recall, 5 cm 5 deg recall, median rotation error (deg), translation error (mm) and
+    depth error |z_pred / z_gt - 1|. ``ck``: a single-object checkpoint file, or a PoseNet in memory
+    (head ``obj_index``; its train / eval mode is restored). ``caster`` (the object's MeshRaycaster) and a
+    model with the amodal mask: also "<mode> + silhouette" (predict's refine), under "silhouette"."""
     import torch
 
     from texpose.eval.pose_metrics import AdiMetric, add_error, re_te
     from texpose.geometry.camera import ZoomCrop
     from texpose.pose.augment import Augmenter
     from texpose.pose.config import AugmentConfig
+    from texpose.pose.model import decode_site
     from texpose.pose.pnp import pose_from_maps
     from texpose.pose.predict import PosePredictor
+    from texpose.pose.silhouette import fit_translation
 
-    from texpose.pose.model import decode_site
-
-    pred = PosePredictor(ck, mode=mode)
-    S = pred.cfg.input_size
+    model = ck if isinstance(ck, torch.nn.Module) else PosePredictor(ck, mode=mode).model
+    was_training = model.training
+    model.eval()
+    S = model.cfg.input_size
     gen = torch.Generator().manual_seed(123)
-    img = torch.from_numpy(bank.rgb).permute(0, 3, 1, 2).float() / 255
-    img = Augmenter(AugmentConfig(p_blur=0, noise_std=0, brightness=0, contrast=0, saturation=0, hue=0))(
-        img, torch.from_numpy(bank.fg), gen)
+    aug = Augmenter(AugmentConfig(p_blur=0, noise_std=0, brightness=0, contrast=0, saturation=0, hue=0))
+    outs = []
     with torch.no_grad():
-        out = pred.model(img)
+        for a in range(0, len(bank), batch):
+            img = torch.from_numpy(bank.rgb[a:a + batch]).permute(0, 3, 1, 2).float() / 255
+            img = aug(img, torch.from_numpy(bank.fg[a:a + batch]), gen)  # uint8 coverage: the augmenter scales it
+            o = model(img, torch.full((len(img),), obj_index, dtype=torch.long))
+            outs.append({k: v.float() for k, v in o.items()})
+    model.train(was_training)
+    out = {k: torch.cat([o[k] for o in outs]) for k in outs[0]}
     prob = torch.sigmoid(out["mask_logits"])[:, 0].numpy()
+    amodal = torch.sigmoid(out["amodal_logits"])[:, 0].numpy() if "amodal_logits" in out else None
     xyz = out["xyz"].permute(0, 2, 3, 1).numpy()
     T_head = None
     if "site" in out:
         T_head = decode_site(out["rot6d_allo"], out["site"], torch.from_numpy(bank.K_crop).float(), S,
                              torch.full((len(bank),), obj.nocs.diag)).double().numpy()
-    grid = ZoomCrop(((S - 1) / 2, (S - 1) / 2), float(S), S // 2)
-    errs, re, te = [], [], []
+    grid = ZoomCrop(((S - 1) / 2, (S - 1) / 2), float(S), S // 2)  # the output grid in crop pixels
     metric = AdiMetric(pts) if obj.syms is not None else None
+    poses = {"": [], "silhouette": []}
     for i in range(len(bank)):
         r = pose_from_maps(xyz[i], prob[i], grid, bank.K_crop[i], obj.nocs)
         T = r.T_m2c
@@ -146,17 +158,30 @@ def sim_eval(ck, bank, obj, pts, mode) -> dict:
         elif mode == "hybrid":
             T = T.copy()
             T[:3, 3] = T_head[i][:3, 3]
-        r.T_m2c = T
-        if r.T_m2c is None:
-            errs.append(np.inf); re.append(np.inf); te.append(np.inf)
-            continue
-        e = metric(r.T_m2c, bank.T_m2c[i])[0] if metric else add_error(r.T_m2c, bank.T_m2c[i], pts)[0]
-        a, b = re_te(r.T_m2c, bank.T_m2c[i])
-        errs.append(e); re.append(a[0]); te.append(b[0])
-    errs, re, te = map(np.asarray, (errs, re, te))
-    return {"add_s_recall": float(np.mean(errs < 0.1 * obj.diameter)),
-            "cm5deg5_recall": float(np.mean((re < 5) & (te < 50))), "median_re_deg": float(np.median(re)),
-            "median_te_mm": float(np.median(te))}
+        poses[""].append(T)
+        if caster is not None and amodal is not None:
+            poses["silhouette"].append(None if T is None else
+                                       fit_translation(caster, T, grid.K(bank.K_crop[i]), amodal[i]))
+
+    def score(Ts):
+        errs, re, te, dz = [], [], [], []
+        for i, T in enumerate(Ts):
+            if T is None:
+                errs.append(np.inf); re.append(np.inf); te.append(np.inf); dz.append(np.inf)
+                continue
+            e = metric(T, bank.T_m2c[i])[0] if metric else add_error(T, bank.T_m2c[i], pts)[0]
+            a, b = re_te(T, bank.T_m2c[i])
+            errs.append(e); re.append(a[0]); te.append(b[0])
+            dz.append(abs(T[2, 3] / bank.T_m2c[i][2, 3] - 1.0))
+        errs, re, te = map(np.asarray, (errs, re, te))
+        return {"add_s_recall": float(np.mean(errs < 0.1 * obj.diameter)),
+                "cm5deg5_recall": float(np.mean((re < 5) & (te < 50))), "median_re_deg": float(np.median(re)),
+                "median_te_mm": float(np.median(te)), "median_depth_error": float(np.median(dz))}
+
+    res = score(poses[""])
+    if poses["silhouette"]:
+        res["silhouette"] = score(poses["silhouette"])
+    return res
 
 
 if __name__ == "__main__":

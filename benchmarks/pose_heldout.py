@@ -55,6 +55,76 @@ def old_recipe(cfg):
     return replace(cfg, augment=AugmentConfig(), **kw)
 
 
+def curve_hook(cfg, obj_ids: list[int], every: int, n: int, run: Path):
+    """after_step(trainer) for train_pose: every ``every`` iterations (and at the budget) the model on ``n``
+    new ray-cast crops per object of the training recipe (seed 10000, none of the training crops), hybrid
+    pose (and + silhouette with the amodal mask); appended to run/curve.json, plotted to run/curve.png."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from pose import sim_eval
+
+    from texpose.data.bop import BopDataset
+    from texpose.pose.run import load_objects, synth_config_for
+    from texpose.pose.synth import synth_bank
+
+    ds = BopDataset(LMO)
+    objs, casters = load_objects(ds, obj_ids)
+    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample)
+    held = [synth_bank([c.mesh], [o.syms], n, cfg.model.input_size, 10_000, synth, progress=False)
+            for o, c in zip(objs, casters)]
+    path = run / "curve.json"
+    curve = json.loads(path.read_text()) if path.is_file() else []
+    mode = "hybrid" if cfg.model.patch_pnp else "pnp"
+
+    def hook(tr) -> None:
+        if tr.iteration % every and tr.progress_fraction() < 1.0:
+            return
+        if curve and curve[-1]["iteration"] >= tr.iteration:  # resumed past it
+            return
+        rec = {"iteration": tr.iteration, "train_min": tr.elapsed / 60.0, "mode": mode, "per_object": {
+            str(o.obj_id): sim_eval(tr.model, held[i], o, casters[i].mesh.vertices, mode, casters[i], obj_index=i)
+            for i, o in enumerate(objs)}}
+        curve.append(rec)
+        path.write_text(json.dumps(curve, indent=1))
+        plot_curve(curve, run / "curve.png")
+        print(f"curve: iteration {tr.iteration}, {rec['train_min']:.1f} min: " + "; ".join(
+            f"{k} ADD(-S) {100 * v['add_s_recall']:.1f} % / {v['median_re_deg']:.1f} deg / depth "
+            f"{100 * v['median_depth_error']:.2f} %" for k, v in rec["per_object"].items()), flush=True)
+
+    return hook
+
+
+def plot_curve(curve: list[dict], path: Path) -> None:
+    """ADD(-S), median rotation and depth errors of each object against training minutes (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [c["train_min"] for c in curve]
+    fig, axs = plt.subplots(1, 3, figsize=(12, 3.4), dpi=100)
+    for oid in curve[0]["per_object"]:
+        name = NAMES.get(int(oid), oid)
+        r = [c["per_object"][oid] for c in curve]
+        l, = axs[0].plot(x, [100 * v["add_s_recall"] for v in r], "o-", label=name)
+        axs[1].plot(x, [v["median_re_deg"] for v in r], "o-", color=l.get_color())
+        axs[2].plot(x, [100 * v["median_depth_error"] for v in r], "o-", color=l.get_color())
+        if "silhouette" in r[0]:
+            axs[0].plot(x, [100 * v["silhouette"]["add_s_recall"] for v in r], "s--", color=l.get_color(),
+                        label=f"{name} + silhouette")
+            axs[2].plot(x, [100 * v["silhouette"]["median_depth_error"] for v in r], "s--", color=l.get_color())
+    for ax, t in zip(axs, ("ADD(-S) %", "median rotation error, deg", "median depth error, %")):
+        ax.set_xlabel("training minutes")
+        ax.set_title(t, fontsize=10)
+        ax.grid(alpha=0.3)
+    axs[1].set_yscale("log")
+    axs[2].set_yscale("log")
+    axs[0].legend(fontsize=8)
+    fig.suptitle(f"held-out ray-cast crops ({curve[0]['mode']} pose)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def heldout_dataset(obj_ids: list[int], frames: int, out: Path, threads) -> Path:
     from texpose.data.bop import BopDataset
     from texpose.pose.config import PoseTrainConfig
@@ -129,6 +199,9 @@ def main(argv=None) -> int:
     ap.add_argument("--recipe", choices=["cpu", "old"], default="cpu")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="PoseTrainConfig overrides")
     ap.add_argument("--heldout-frames", type=int, default=80)
+    ap.add_argument("--curve-every", type=int, default=0, help="a learning curve: every N iterations, the model "
+                    "on --curve-crops new ray-cast crops per object (OUT/<label>/curve.json, curve.png)")
+    ap.add_argument("--curve-crops", type=int, default=200)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--label", default=None)
@@ -155,8 +228,9 @@ def main(argv=None) -> int:
     label = args.label or f"{args.recipe}_{args.iterations}it_s{args.seed}"
     run = out / label
     held_root = heldout_dataset(obj_ids, args.heldout_frames, out, threads)
+    hook = curve_hook(cfg, obj_ids, args.curve_every, args.curve_crops, run) if args.curve_every > 0 else None
     t0 = time.perf_counter()
-    ck = train_pose(cfg, LMO, run, resume=True, progress=True)
+    ck = train_pose(cfg, LMO, run, resume=True, progress=True, after_step=hook)
     wall = time.perf_counter() - t0
     hist = json.loads((run / "history.json").read_text())
     held = evaluate_on(ck, BopDataset(held_root), 0, "train_pbr", obj_ids, run / "pred_heldout")

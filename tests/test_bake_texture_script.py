@@ -22,9 +22,11 @@ def test_demo_pipeline_tiny(tmp_path):
     from texpose.bake.bake import BakeConfig
     from texpose.pipeline.demo import DemoConfig, run_demo
     from texpose.pipeline.learn_bake import LearnBakeConfig
-    from texpose.texture.config import LearnConfig, PretrainConfig, TextureConfig
+    from texpose.texture.config import LearnConfig, PretrainConfig, RefineConfig, TextureConfig
 
-    learn = LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=100), train=TextureConfig(iters=100)),
+    assert DemoConfig().learn.texture.train.refine.enabled  # the demo refines its noisy poses by default
+    learn = LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=100),
+                                                train=TextureConfig(iters=100, refine=RefineConfig(enabled=True))),
                             bake=BakeConfig(resolution=256))
     cfg = DemoConfig(out=str(tmp_path / "demo"), n_train=6, n_test=2, image_size=128, focal_px=280.0,
                      samples=4, learn=learn)
@@ -41,6 +43,14 @@ def test_demo_pipeline_tiny(tmp_path):
     assert set(rep["psnr_db"]) == {"cad_vs_true_texture", "baked_vs_true_texture", "cad_vs_photo", "baked_vs_photo",
                                    "cad_vs_true_texture_wb", "baked_vs_true_texture_wb"}
     assert all(np.isfinite(v) for v in rep["psnr_db"].values())
+    # the training poses against their truth, before and after refinement, in report.json and on the page
+    pe = rep["pose_errors"]
+    assert rep["pose_refinement"] and set(pe["initial"]["per_view"]) == {str(i) for i in range(6)}
+    kept = 6 - len(pe["dropped_im_ids"])
+    assert kept > 0 and len(pe["refined_kept"]["per_view"]) == kept == len(pe["initial_kept"]["per_view"])
+    # the noise is 5 deg / 5 mm lateral / 2 % depth: the initial errors are of that size
+    assert 1.0 < pe["initial"]["median_rot_deg"] < 10.0 and pe["initial"]["median_trans_mm"] > 1.0, pe["initial"]
+    assert "training poses against the truth" in doc and "learn_texture" in json.dumps(rep["seconds"])
     # what was learned: the baked atlas is closer to the (training) photos than the CAD colours (measured:
     # 12.9 vs 11.3 dB), and the atlas holds what the field renders (34.7 dB). Six 128 px photos and 100
     # steps are too few to beat the CAD on the held-out views too (the full demo does: README)

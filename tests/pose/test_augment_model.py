@@ -59,6 +59,20 @@ def test_background_replacement_only_outside_the_foreground(tmp_path):
         load_backgrounds(tmp_path / "nope")
 
 
+def test_a_banks_uint8_coverage_composites_as_its_fraction():
+    """A crop bank stores coverage as uint8 (255 = covered): it must act as coverage / 255, not as 0-255
+    weights (a benchmark that passed the bank's array straight in scored garbage crops)."""
+    cfg = AugmentConfig(brightness=0, contrast=0, saturation=0, hue=0, p_blur=0, noise_std=0)
+    img, fg = _imgs()
+    cov = fg.float()
+    cov[:, 8, 8:24] = 0.5  # a soft edge
+    as_u8 = (cov * 255).round().to(torch.uint8)
+    a = Augmenter(cfg)(img, cov * 255 / 255, torch.Generator().manual_seed(3))
+    b = Augmenter(cfg)(img, as_u8, torch.Generator().manual_seed(3))
+    assert torch.allclose(a, b, atol=2e-3)
+    assert b.min() >= 0 and b.max() <= 1
+
+
 def test_colour_jitter_changes_the_object_too():
     img, fg = _imgs()
     out = Augmenter(AugmentConfig(p_background=0))(img, fg, torch.Generator().manual_seed(2))

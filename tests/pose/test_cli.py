@@ -125,3 +125,11 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
                      "--out", str(tmp_path / refine), "--threads", "1", "--quiet"]) == 0
     fit, raw = (read_results(tmp_path / r / "results.csv") for r in ("silhouette", "none"))
     np.testing.assert_allclose([e.T_m2c[:3, :3] for e in fit], [e.T_m2c[:3, :3] for e in raw], atol=1e-9)
+    # the default (auto): the silhouette fit where the model has the amodal mask, none where it has not
+    assert main(["predict", "--checkpoint", str(out / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id",
+                 "0", "--images", "0,1", "--pose", "hybrid", "--out", str(tmp_path / "auto"), "--threads", "1",
+                 "--quiet"]) == 0
+    auto = read_results(tmp_path / "auto" / "results.csv")
+    np.testing.assert_allclose([e.T_m2c for e in auto], [e.T_m2c for e in fit], atol=1e-9)
+    assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id",
+                 "0", "--images", "0,1", "--out", str(tmp_path / "auto_plain"), "--threads", "1", "--quiet"]) == 0

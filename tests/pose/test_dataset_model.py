@@ -151,7 +151,9 @@ def test_train_pose_defaults_are_the_cpu_recipe(tmp_path):
                                                               "--no-patch-pnp", "--views", "sphere"]),
                             [1, 5], (550.0, 1250.0))
     assert (over.iterations, over.model.input_size, over.model.patch_pnp, over.views) == (50, 128, False, "sphere")
-    assert not cfg.model.amodal_mask and cfg.augment.p_dropout == 0 and cfg.augment.backgrounds == "procedural"
+    assert cfg.model.amodal_mask and cfg.augment.p_dropout == 0 and cfg.augment.backgrounds == "procedural"
+    no_amodal = recipe_from_args(build_parser().parse_args(argv + ["--no-amodal-mask"]), [1, 5], (550.0, 1250.0))
+    assert not no_amodal.model.amodal_mask
     assert (cfg.encoder_lr, cfg.freeze_encoder, cfg.refresh_workers, cfg.supersample) == (None, False, 0, 2)
     enc = recipe_from_args(build_parser().parse_args(argv + ["--encoder-lr", "1e-4", "--freeze-encoder",
                                                              "--refresh-workers", "1", "--augment", "strong",

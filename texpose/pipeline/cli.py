@@ -214,8 +214,14 @@ def _bake_demo(a: argparse.Namespace) -> int:
     print(f"\nheld-out views, PSNR inside the object (dB):\n"
           f"  against the true texture: CAD {p['cad_vs_true_texture']:.2f} -> learned "
           f"{p['baked_vs_true_texture']:.2f}\n"
-          f"  against the photos:       CAD {p['cad_vs_photo']:.2f} -> learned {p['baked_vs_photo']:.2f}\n"
-          f"wrote {cfg.out}/side_by_side.png, report.json and baked/ ({rep['seconds']['total']:.0f} s)")
+          f"  against the photos:       CAD {p['cad_vs_photo']:.2f} -> learned {p['baked_vs_photo']:.2f}")
+    pe = rep["pose_errors"]
+    if pe.get("refined_kept"):
+        i, r = pe["initial_kept"], pe["refined_kept"]
+        print(f"training poses against the truth (median, {len(r['per_view'])} views kept): noisy "
+              f"{i['median_rot_deg']:.2f} deg / {i['median_trans_mm']:.2f} mm -> refined {r['median_rot_deg']:.2f} "
+              f"deg / {r['median_trans_mm']:.2f} mm; dropped {pe['dropped_im_ids'] or 'none'}")
+    print(f"wrote {cfg.out}/side_by_side.png, report.json, report.html and baked/ ({rep['seconds']['total']:.0f} s)")
     return 0
 
 

@@ -6,11 +6,13 @@ Offline and self-contained:
 2. render "real" photos of the *true* object with Blender (Cycles, HDRI light and
    background, random views);
 3. perturb their poses like a pose estimator would (5 deg, 5 mm lateral, 2 % depth);
-4. learn the texture from the photos at the noisy poses (CAD silhouettes as masks),
-   bake and export it (:func:`texpose.pipeline.learn_bake.run_learn_bake`);
+4. learn the texture from the photos at the noisy poses (CAD silhouettes as masks), refining
+   each view's pose as it goes (views that move too far are dropped), bake and export it
+   (:func:`texpose.pipeline.learn_bake.run_learn_bake`);
 5. score it on held-out photos at their true poses: the baked atlas against the true
-   texture and against the photos, next to the CAD colours; write a side-by-side PNG
-   (ground truth | CAD | learned) and report.json.
+   texture and against the photos, next to the CAD colours; the training poses against their
+   truth before and after refinement; write a side-by-side PNG (ground truth | CAD | learned)
+   and report.json.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ from ..geometry.mesh import load_mesh
 from ..geometry.raycast import MeshRaycaster
 from ..geometry.rotations import perturb_pose
 from ..runinfo import to_jsonable, write_run_info
-from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
+from ..texture.config import LearnConfig, PretrainConfig, RefineConfig, TextureConfig
 from .learn_bake import BakeInputs, LearnBakeConfig, render_textured, run_learn_bake
 from .pages import demo_page
 
@@ -39,8 +41,12 @@ log = logging.getLogger(__name__)
 
 
 def _demo_learn_bake() -> LearnBakeConfig:
-    """The demo's sizes (under 10 minutes on 2 CPU cores): 600 + 500 steps, a 512^2 atlas."""
-    return LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=600), train=TextureConfig(iters=500)),
+    """The demo's sizes (under 10 minutes on 2 CPU cores): 600 + 500 steps, a 512^2 atlas, and the
+    per-view pose refinement on: at 5 deg / 5 mm / 2 % noise the texture learned at the noisy poses
+    alone smears the object's dots and bands (docs/experiments.md, 2026-12-21: CAD 14.9 -> 12.9 dB
+    white-balanced without refinement, 19.4 dB with it)."""
+    return LearnBakeConfig(texture=LearnConfig(pretrain=PretrainConfig(iters=600),
+                                               train=TextureConfig(iters=500, refine=RefineConfig(enabled=True))),
                            bake=BakeConfig(resolution=512))
 
 
@@ -136,6 +142,28 @@ def score_held_out(obj, scene, test: list[int], baked_path: Path, out: Path) -> 
     return scores
 
 
+def pose_errors(scene, train: list[int], initial: Path, refined: Path | None, dropped: list[int]) -> dict:
+    """The training poses against their truth: median rotation (deg) and translation (mm) error of the
+    initial (noisy) poses and, with refinement, of the refined ones over the views kept and over all."""
+    from ..data.bop import read_scene_gt
+    from ..eval.pose_metrics import re_te
+
+    def errors(path: Path, ims: list[int]) -> dict:
+        poses = read_scene_gt(path)
+        re, te = zip(*(tuple(float(x[0]) for x in re_te(poses[im][0].T_m2c, scene.gt[im][0].T_m2c)) for im in ims))
+        return {"median_rot_deg": float(np.median(re)), "median_trans_mm": float(np.median(te)),
+                "per_view": {str(im): [round(a, 3), round(b, 3)] for im, a, b in zip(ims, re, te)}}
+
+    kept = [im for im in train if im not in set(dropped)]
+    res = {"what": "training poses against the true ones: median rotation (deg) / translation (mm) error; "
+                   "per_view: [deg, mm]", "initial": errors(initial, train), "dropped_im_ids": list(dropped)}
+    if refined is not None and refined.is_file():
+        res["initial_kept"] = errors(initial, kept) if kept else None
+        res["refined_kept"] = errors(refined, kept) if kept else None
+        res["refined"] = errors(refined, train)
+    return res
+
+
 def run_demo(cfg: DemoConfig) -> dict:
     """Run the demo end to end; returns the report (also written to OUT/report.json)."""
     t0 = time.perf_counter()
@@ -147,7 +175,11 @@ def run_demo(cfg: DemoConfig) -> dict:
     inp = BakeInputs(dataset=str(photos), scene_id=scene.scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
                      poses=str(out / "initial_poses.json"), images=train)
     res = run_learn_bake(inp, replace(cfg.learn, seed=cfg.seed))
+    t_score = time.perf_counter()
     scores = score_held_out(obj, scene, test, out / "baked" / f"obj_{OBJ_ID:06d}.obj", out)
+    ref = res.report.get("pose_refinement") or {}
+    poses = pose_errors(scene, train, out / "initial_poses.json",
+                        Path(ref["poses"]) if ref.get("enabled") else None, ref.get("dropped_im_ids", []))
     report = {
         "what": "PSNR (dB) inside the object on held-out photos at their true poses: unlit renders of the "
                 "baked atlas and of the CAD colours against the true texture and against the photos; *_wb: after "
@@ -157,7 +189,9 @@ def run_demo(cfg: DemoConfig) -> dict:
         "side_by_side": "side_by_side.png: photo | ground truth | CAD | learned (baked), held-out views",
         "n_train": len(train), "n_test": len(test),
         "pose_noise": {"rot_deg": cfg.rot_deg, "lateral_mm": cfg.lateral_mm, "depth_frac": cfg.depth_frac},
-        "seconds": {"render_photos": t_render, "learn_and_bake": res.report["total_seconds"],
+        "pose_refinement": bool(ref.get("enabled")), "pose_errors": poses,
+        "seconds": {"render_photos": t_render, **{k: v for k, v in (res.report.get("seconds") or {}).items()},
+                    "learn_and_bake": res.report["total_seconds"], "score": time.perf_counter() - t_score,
                     "total": time.perf_counter() - t0},
         "baked_files": res.report["files"], "learn_bake_report": str(out / "baked" / "report.json"),
         "config": to_jsonable(cfg),

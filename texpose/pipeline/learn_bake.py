@@ -216,9 +216,13 @@ def run_learn_bake(inp: BakeInputs, cfg: LearnBakeConfig) -> LearnBakeResult:
     ds, pose_src = load_views(inp, cfg)
     write_run_info(out, "bake_texture", {"inputs": inp, "config": cfg}, cfg.seed,
                    extra={"initial_poses": pose_src, "n_views": len(ds), "im_ids": [v.im_id for v in ds.views]})
+    t = [time.perf_counter()]
     field, refinement = train_field(inp, cfg, ds, out)
+    t.append(time.perf_counter())
     res = bake(cfg, inp.obj_id, field, ds, out, set((refinement or {}).get("dropped_im_ids", [])))
+    t.append(time.perf_counter())
     psnr = training_view_psnr(cfg, field, ds, load_mesh(out / f"obj_{inp.obj_id:06d}.ply"), out)
+    t.append(time.perf_counter())
     report = {
         "obj_id": inp.obj_id, "scene_id": inp.scene_id, "initial_poses": pose_src,
         "masks": inp.masks or "CAD silhouette at the initial pose", "n_views": len(ds),
@@ -230,6 +234,8 @@ def run_learn_bake(inp: BakeInputs, cfg: LearnBakeConfig) -> LearnBakeResult:
         "bake_timings_s": res.timings, "bake_stats": res.stats,
         "files": {k: [str(p) for p in v] for k, v in res.files.items()},
         "total_seconds": time.perf_counter() - t_start, "config": to_jsonable({"inputs": inp, "config": cfg}),
+        "seconds": {"load_views": t[0] - t_start, "learn_texture": t[1] - t[0], "bake": t[2] - t[1],
+                    "training_view_psnr": t[3] - t[2]},
     }
     write_json(out / "report.json", report)
     bake_page(out, report)

@@ -69,11 +69,27 @@ def demo_page(out: Path, report: dict) -> Path:
     rows = [["true texture", p["cad_vs_true_texture"], p["baked_vs_true_texture"]],
             ["true texture, white-balanced", p["cad_vs_true_texture_wb"], p["baked_vs_true_texture_wb"]],
             ["photos", p["cad_vs_photo"], p["baked_vs_photo"]]]
+    tables = [Table("held-out views, PSNR inside the object (dB)", ["against", "CAD colours", "learned"],
+                    rows, report["what"])]
+    pe = report.get("pose_errors")
+    if pe:
+        prow = [["initial (noisy)", len(pe["initial"]["per_view"]), pe["initial"]["median_rot_deg"],
+                 pe["initial"]["median_trans_mm"]]]
+        if pe.get("refined_kept"):
+            prow += [["initial, views kept", len(pe["refined_kept"]["per_view"]), pe["initial_kept"]["median_rot_deg"],
+                      pe["initial_kept"]["median_trans_mm"]],
+                     ["refined, views kept", len(pe["refined_kept"]["per_view"]), pe["refined_kept"]["median_rot_deg"],
+                      pe["refined_kept"]["median_trans_mm"]]]
+        note = (f"views dropped by the refinement: {pe['dropped_im_ids'] or 'none'}" if report.get("pose_refinement")
+                else "pose refinement off")
+        tables.append(Table("training poses against the truth", ["poses", "views", "median rotation error (deg)",
+                                                                  "median translation error (mm)"], prow, note))
+    secs = report["seconds"]
+    tables.append(Table("time (s)", list(secs), [[secs[k] for k in secs]]))
     page = Page(title="texpose demo: a texture learned from photos with noisy poses",
                 summary=f"{report['n_train']} training photos, {report['n_test']} held-out; pose noise "
                         f"{report['pose_noise']}; {report['seconds']['total']:.0f} s.",
-                tables=[Table("held-out views, PSNR inside the object (dB)", ["against", "CAD colours", "learned"],
-                              rows, report["what"])],
+                tables=tables,
                 figures=_figures(out), glb="baked/obj_000001.glb" if (out / "baked/obj_000001.glb").is_file() else None,
                 poster=_poster(out), configs=_configs(out), extra_json={"report.json": report})
     return write_report(out, page)

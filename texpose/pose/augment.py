@@ -103,7 +103,7 @@ def _hue_rotate(x: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
 def paste_distractors(x: torch.Tensor, fg: torch.Tensor, use: torch.Tensor, scale: tuple[float, float],
                       gen: torch.Generator) -> torch.Tensor:
     """Composite another sample's object (batch rolled by a random shift), scaled and moved off the crop's
-    centre, *behind* the target: x (B, 3, S, S), fg (B, S, S) bool, use (B,) bool -> (B, 3, S, S).
+    centre, *behind* the target: x (B, 3, S, S), fg (B, S, S) coverage in [0, 1] (or bool), use (B,) bool -> (B, 3, S, S).
 
     Behind only, so the target's mask and coordinate labels stay exact."""
     B = x.shape[0]
@@ -188,11 +188,13 @@ class Augmenter:
         return bg
 
     def __call__(self, rgb: torch.Tensor, fg: torch.Tensor | None, gen: torch.Generator) -> torch.Tensor:
-        """rgb (B, 3, S, S) in [0, 1]; fg (B, S, S) coverage in [0, 1] (or bool) or None -> augmented
-        (B, 3, S, S)."""
+        """rgb (B, 3, S, S) in [0, 1]; fg (B, S, S) coverage: float in [0, 1], bool, or uint8 as a crop
+        bank stores it (255 = covered), or None -> augmented (B, 3, S, S)."""
         cfg = self.cfg
         if rgb.ndim != 4 or rgb.shape[1] != 3:
             raise ValueError(f"expected (B, 3, S, S) images, got {tuple(rgb.shape)}")
+        if fg is not None and fg.dtype == torch.uint8:  # a bank's coverage: 0-255, not a 0/1 mask
+            fg = fg.to(rgb.dtype) / 255.0
         if not cfg.enabled:
             return rgb
         B, _, S, _ = rgb.shape

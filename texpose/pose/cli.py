@@ -49,7 +49,8 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-patch-pnp", dest="patch_pnp", action="store_false",
                    help="no Patch-PnP head (then only predict --pose pnp works)")
     t.add_argument("--patch-pnp", dest="patch_pnp", action="store_true", help=argparse.SUPPRESS)  # the default
-    t.add_argument("--no-amodal-mask", dest="amodal_mask", action="store_false", default=None, help=argparse.SUPPRESS)
+    t.add_argument("--no-amodal-mask", dest="amodal_mask", action="store_false", default=None,
+                   help="without the amodal mask (predict then takes the translation from the head)")
     t.add_argument("--minutes", type=positive_float, help="a wall-clock budget instead of --iterations (the cosine "
                                                           "anneal ends exactly there; results then depend on the machine)")
     t.add_argument("--iterations", type=positive_int, help="iteration budget (default: the preset's)")
@@ -68,7 +69,8 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                    help="mild colour jitter over procedural backgrounds, or GDR-Net-strength augmentation (colour "
                         "multiply, contrast, coarse dropout, blur, noise) over photo backgrounds (the bundled HDRIs)")
     t.add_argument("--amodal-mask", dest="amodal_mask", action="store_true", default=None,
-                   help="also the amodal mask (predict --refine silhouette needs it; the gpu preset has it)")
+                   help="also the amodal mask, which predict's silhouette fit of the translation needs (both presets "
+                        "have it; --no-amodal-mask: without)")
     t.add_argument("--device", help="cpu or cuda (default: the preset's)")
     t.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
     t.add_argument("--seed", type=int, default=0)
@@ -94,9 +96,10 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                    help="pose from RANSAC-PnP on the maps, the Patch-PnP head, or R from PnP + t from the head; "
                         "auto (default): hybrid when the model has the head, else pnp")
     p.add_argument("--out", required=True, help="output folder: results.csv, SCENE/mask_visib/, index JSON")
-    p.add_argument("--refine", choices=["silhouette", "none"], default="none",
+    p.add_argument("--refine", choices=["auto", "silhouette", "none"], default="auto",
                    help="silhouette: fit the translation to the predicted amodal mask with the rotation fixed "
-                        "(models trained with --amodal-mask); none (default: it measured no better yet)")
+                        "(models trained with the amodal mask, the cpu recipe's default); auto (default): "
+                        "silhouette where the model has the amodal mask, else none")
     p.add_argument("--pnp-erode", type=int, default=0, help="px of the predicted mask's border PnP leaves out")
     p.add_argument("--results-name", default="results.csv")
     p.add_argument("--depth-calibration", metavar="JSON",

@@ -164,18 +164,19 @@ def pose_recipe(preset: str = "cpu") -> PoseTrainConfig:
 
     cpu: 64 px crops, 32 x 32 maps, the from-scratch half-width ResNet-18 (on 2 cores it beat the
     ImageNet-pretrained EfficientNet-Lite0 at equal time, docs/experiments.md), the Patch-PnP head
-    (its translation, used by the hybrid pose, halves the depth error), 3000 ray-cast crops per
+    (its translation, used by the hybrid pose, halves the depth error), the amodal mask (predict fits the
+    translation to it: on held-out crops of the duck 2.5 -> 0.9 % median depth error), 3000 ray-cast crops per
     object from the upper hemisphere (LineMOD / BOP PBR views, model +z up; lit from the camera's side,
-    2 x 2 rays per pixel), the mild augmentation over procedural backgrounds (at 1500 iterations it
-    fitted the training crops far better than GDR-Net-strength augmentation, which is
-    :func:`strong_augment`, ``--augment strong``), 8000 iterations of 32 (31-61 min on 2 cores, which
-    ran at 70-139 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128
+    2 x 2 rays per pixel), the mild augmentation over procedural backgrounds (GDR-Net-strength
+    augmentation, :func:`strong_augment` / ``--augment strong``, is not yet measured at this budget),
+    8000 iterations of 32 (31-61 min on 2 cores, which ran at 70-160 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128
     maps, the pretrained encoder at GDR-Net's learning rate 1e-4 (the heads at 1e-3), GDR-Net-strength
     augmentation over photo backgrounds, the amodal mask, 4000 crops per object (0.5 GB each at 256 px,
     in memory), batch 64, 30000 iterations (not yet run: no GPU has been lent).
     """
     if preset == "cpu":
-        return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True), num_synth=3000, views="upper", iterations=8000)
+        return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True, amodal_mask=True), num_synth=3000, views="upper",
+                               iterations=8000)
     if preset == "gpu":
         return PoseTrainConfig(model=PoseModelConfig(input_size=256, backbone="efficientnet-lite0", patch_pnp=True,
                                                      amodal_mask=True),

@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 
 POSE_MODES = ("pnp", "head", "hybrid")
 REFINE_MODES = ("silhouette", "none")
+# "auto" (the default): the silhouette fit where the model has the amodal mask. On held-out ray-cast crops of
+# the duck it took the median depth error from 2.5 % to 0.9 % and ADD(-S) from 21 % to 52 % (22 min of
+# training); on Blender renders 8.8 -> 12.5 %, on LM-O photos 7.9 -> 8.7 % (docs/experiments.md, 2026-12-21)
 
 
 def gt_detections(scene: BopScene, obj_ids: list[int], im_ids: list[int] | None = None, seed: int = 0,
@@ -69,13 +72,14 @@ class PosePredictor:
     """A trained PoseNet with its objects; ``predict(rgb, cam_K, bbox, obj_id)``."""
 
     def __init__(self, checkpoint: str | Path, device: str = "cpu", mode: str = "pnp",
-                 pnp: PnPConfig = PnPConfig(), meshes: "dict[int, Mesh] | None" = None, refine: str = "none"):
+                 pnp: PnPConfig = PnPConfig(), meshes: "dict[int, Mesh] | None" = None, refine: str = "auto"):
         """``refine``: silhouette (fit the translation to the predicted amodal mask, rotation fixed:
-        texpose.pose.silhouette; needs the model's amodal mask and ``meshes`` {obj_id: Mesh}) or none."""
+        texpose.pose.silhouette; needs the model's amodal mask and ``meshes`` {obj_id: Mesh}), none, or auto
+        (silhouette where the model has the amodal mask and the meshes are given, else none)."""
         if mode not in POSE_MODES + ("auto",):
             raise ValueError(f"pose mode must be one of {POSE_MODES} or 'auto', got {mode!r}")
-        if refine not in REFINE_MODES:
-            raise ValueError(f"refine must be one of {REFINE_MODES}, got {refine!r}")
+        if refine not in REFINE_MODES + ("auto",):
+            raise ValueError(f"refine must be one of {REFINE_MODES} or 'auto', got {refine!r}")
         ck = load_checkpoint(checkpoint, check_device(device))
         self.model, objects = model_from_checkpoint(ck, device, checkpoint)
         if mode == "auto":  # R from PnP, t from the head: the best of the three on LM-O (benchmarks/pose_modes.py)
@@ -87,6 +91,8 @@ class PosePredictor:
         self.device, self.mode, self.pnp = device, mode, pnp
         self.cfg = self.model.cfg
         can = self.cfg.amodal_mask and meshes is not None
+        if refine == "auto":
+            refine = "silhouette" if can else "none"
         if refine == "silhouette" and not can:
             raise DataError(f"{checkpoint}: refine 'silhouette' needs a model trained with the amodal mask "
                             f"(model.amodal_mask) and the object meshes")
@@ -212,12 +218,14 @@ def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list
                     split: str = "test", detections: list[Detection] | None = None, im_ids: list[int] | None = None,
                     obj_ids: list[int] | None = None, gt_box_seed: int = 0, device: str = "cpu",
                     mode: str = "pnp", results_name: str = "results.csv", progress: bool = True,
-                    calibration: "DepthCalibration | None" = None, refine: str = "none",
+                    calibration: "DepthCalibration | None" = None, refine: str = "auto",
                     pnp: PnPConfig = PnPConfig()) -> Path:
     """Predict poses and masks for scenes of a BOP dataset; returns the results CSV path.
     ``calibration``: scale the translations by its per-object depth factors (pose/calibrate.py);
     ``refine``: :class:`PosePredictor`'s translation refinement (the dataset's models)."""
     meshes = None
+    if refine == "auto":
+        refine = "silhouette" if load_checkpoint(checkpoint)["model_config"].get("amodal_mask") else "none"
     if refine != "none":
         from ..geometry.mesh import load_mesh
 

@@ -48,13 +48,15 @@ def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
 
 def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                train_dataset: str | Path | None = None, train_split: str = "train_pbr",
-               train_scenes: list[int] | None = None, resume: bool = True, progress: bool = True) -> Path:
+               train_scenes: list[int] | None = None, resume: bool = True, progress: bool = True,
+               after_step=None) -> Path:
     """Train (or fine-tune, with cfg.init_checkpoint) on ``cfg.num_synth`` ray-cast crops per object
     of ``dataset``'s CAD models (camera from the dataset, views and distances from ``cfg``; cached
     in OUT), ``cfg.crops_per_instance`` crops of each instance of ``cfg.scenes.frames`` Blender
     scene renders of the objects together (cached by their job, :mod:`texpose.pose.scenes`) and of
     each GT instance of ``train_dataset``.
-    Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint."""
+    Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint. ``after_step``:
+    called as after_step(trainer) after each step, outside the timed part (a learning curve)."""
     from .bop_source import bop_crops
     from .train import PoseTrainer, load_checkpoint
 
@@ -104,6 +106,7 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                             cfg.refresh_workers)
     try:
         trainer = PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress, stream=stream)
+        trainer.after_step = after_step
     except BaseException:
         if stream is not None:
             stream.close()

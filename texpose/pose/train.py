@@ -100,6 +100,8 @@ class BudgetTrainer:
     rate counts) and ``postfix_keys`` and provide step(), save() and run_info_extra()."""
 
     stage, unit, postfix_keys = "train", "crops", ("total",)
+    # called as after_step(trainer) after every step, outside the timed part (a benchmark's learning curve)
+    after_step = None
 
     def progress_fraction(self) -> float:
         cfg = self.cfg
@@ -139,6 +141,8 @@ class BudgetTrainer:
                 self.history.append(rec)
                 bar.set_postfix({"loss" if k == "total" else k: f"{terms[k]:.4f}" for k in self.postfix_keys}
                                 | {f"{self.unit}_s": f"{rate:.0f}"})
+            if self.after_step is not None:
+                self.after_step(self)  # an instance attribute: a plain function of the trainer
             if time.monotonic() - last_ck > cfg.checkpoint_every_s:
                 self.save()
                 last_ck = time.monotonic()
