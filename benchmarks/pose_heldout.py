@@ -1,7 +1,8 @@
 """The pose estimator on its own training distribution first, then on photos (issue 38).
 
     python benchmarks/pose_heldout.py [--obj-ids 5,9] [--iterations 3000] [--set KEY=JSON ...]
-                                      [--recipe cpu|old] [--heldout-frames 80] [--label L] [--out DIR]
+                                      [--recipe cpu|old] [--augment recipe|strong] [--curve-every N]
+                                      [--heldout-frames 80] [--label L] [--out DIR]
 
 (1) Held-out renders: ``--heldout-frames`` Blender scene frames (the ``hdri`` recipe that the scene
     renders of training use, CAD colours, one object a frame seen from the upper hemisphere at LM-O's
@@ -197,6 +198,8 @@ def main(argv=None) -> int:
     ap.add_argument("--obj-ids", default="5,9")
     ap.add_argument("--iterations", type=int, default=3000)
     ap.add_argument("--recipe", choices=["cpu", "old"], default="cpu")
+    ap.add_argument("--augment", choices=["recipe", "strong"], default="recipe",
+                    help="strong: GDR-Net-strength augmentation over photo backgrounds (texpose.pose.config.strong_augment)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="PoseTrainConfig overrides")
     ap.add_argument("--heldout-frames", type=int, default=80)
     ap.add_argument("--curve-every", type=int, default=0, help="a learning curve: every N iterations, the model "
@@ -222,6 +225,10 @@ def main(argv=None) -> int:
     cfg = pose_recipe("cpu")
     if args.recipe == "old":
         cfg = old_recipe(cfg)
+    if args.augment == "strong":
+        from texpose.pose.config import strong_augment
+
+        cfg = replace(cfg, augment=strong_augment())
     cfg = from_dict(PoseTrainConfig, merge(to_jsonable(cfg), parse_overrides(args.set)), where="--set")
     cfg = replace(cfg, obj_ids=obj_ids, model=replace(cfg.model, num_objects=len(obj_ids)), seed=args.seed,
                   threads=threads, iterations=args.iterations)

@@ -222,14 +222,17 @@ def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list
                     pnp: PnPConfig = PnPConfig()) -> Path:
     """Predict poses and masks for scenes of a BOP dataset; returns the results CSV path.
     ``calibration``: scale the translations by its per-object depth factors (pose/calibrate.py);
-    ``refine``: :class:`PosePredictor`'s translation refinement (the dataset's models)."""
+    ``refine``: :class:`PosePredictor`'s translation refinement (the dataset's models; ``auto``: silhouette
+    where the model has the amodal mask and the dataset holds the models, else none)."""
     meshes = None
-    if refine == "auto":
-        refine = "silhouette" if load_checkpoint(checkpoint)["model_config"].get("amodal_mask") else "none"
+    ids = obj_ids or load_checkpoint(checkpoint)["obj_ids"]
+    if refine == "auto":  # the fit where it can run: an amodal model and the dataset's models at hand
+        has_models = all((dataset.models_dir / f"obj_{o:06d}.ply").is_file() for o in ids)
+        amodal = load_checkpoint(checkpoint)["model_config"].get("amodal_mask")
+        refine = "silhouette" if amodal and has_models else "none"
     if refine != "none":
         from ..geometry.mesh import load_mesh
 
-        ids = obj_ids or load_checkpoint(checkpoint)["obj_ids"]
         meshes = {o: load_mesh(dataset.model_path(o)) for o in ids}
     pred = PosePredictor(checkpoint, device, mode, pnp, meshes, refine)
     obj_ids = obj_ids or sorted(pred.index)
