@@ -190,7 +190,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         "n_train": len(train), "n_test": len(test),
         "pose_noise": {"rot_deg": cfg.rot_deg, "lateral_mm": cfg.lateral_mm, "depth_frac": cfg.depth_frac},
         "pose_refinement": bool(ref.get("enabled")), "pose_errors": poses,
-        "seconds": {"render_photos": t_render, **{k: v for k, v in (res.report.get("seconds") or {}).items()},
+        "seconds": {"render_photos": t_render, **res.report["seconds"],
                     "learn_and_bake": res.report["total_seconds"], "score": time.perf_counter() - t_score,
                     "total": time.perf_counter() - t0},
         "baked_files": res.report["files"], "learn_bake_report": str(out / "baked" / "report.json"),

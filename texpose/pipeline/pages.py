@@ -73,13 +73,9 @@ def demo_page(out: Path, report: dict) -> Path:
                     rows, report["what"])]
     pe = report.get("pose_errors")
     if pe:
-        prow = [["initial (noisy)", len(pe["initial"]["per_view"]), pe["initial"]["median_rot_deg"],
-                 pe["initial"]["median_trans_mm"]]]
-        if pe.get("refined_kept"):
-            prow += [["initial, views kept", len(pe["refined_kept"]["per_view"]), pe["initial_kept"]["median_rot_deg"],
-                      pe["initial_kept"]["median_trans_mm"]],
-                     ["refined, views kept", len(pe["refined_kept"]["per_view"]), pe["refined_kept"]["median_rot_deg"],
-                      pe["refined_kept"]["median_trans_mm"]]]
+        prow = [[label, len(pe[k]["per_view"]), pe[k]["median_rot_deg"], pe[k]["median_trans_mm"]]
+                for label, k in (("initial (noisy)", "initial"), ("initial, views kept", "initial_kept"),
+                                 ("refined, views kept", "refined_kept")) if pe.get(k)]
         note = (f"views dropped by the refinement: {pe['dropped_im_ids'] or 'none'}" if report.get("pose_refinement")
                 else "pose refinement off")
         tables.append(Table("training poses against the truth", ["poses", "views", "median rotation error (deg)",

@@ -225,15 +225,22 @@ def predict_dataset(checkpoint: str | Path, dataset: BopDataset, scene_ids: list
     ``refine``: :class:`PosePredictor`'s translation refinement (the dataset's models; ``auto``: silhouette
     where the model has the amodal mask and the dataset holds the models, else none)."""
     meshes = None
-    ids = obj_ids or load_checkpoint(checkpoint)["obj_ids"]
-    if refine == "auto":  # the fit where it can run: an amodal model and the dataset's models at hand
-        has_models = all((dataset.models_dir / f"obj_{o:06d}.ply").is_file() for o in ids)
-        amodal = load_checkpoint(checkpoint)["model_config"].get("amodal_mask")
-        refine = "silhouette" if amodal and has_models else "none"
     if refine != "none":
         from ..geometry.mesh import load_mesh
 
-        meshes = {o: load_mesh(dataset.model_path(o)) for o in ids}
+        ck = load_checkpoint(checkpoint)
+        try:
+            paths = {o: dataset.model_path(o) for o in obj_ids or ck["obj_ids"]}
+        except DataError:
+            if refine != "auto":
+                raise
+            paths = None  # auto: no fit where the dataset holds no models (e.g. a loop's own renders)
+        if refine == "auto" and not ck["model_config"].get("amodal_mask"):
+            paths = None
+        if paths is None:
+            refine = "none"
+        else:
+            meshes, refine = {o: load_mesh(p) for o, p in paths.items()}, "silhouette"
     pred = PosePredictor(checkpoint, device, mode, pnp, meshes, refine)
     obj_ids = obj_ids or sorted(pred.index)
     ests: list[PoseEstimate] = []
