@@ -108,12 +108,14 @@ def main(argv=None) -> int:
     return 0
 
 
-def sim_eval(ck, bank, obj, pts, mode, caster=None, obj_index: int = 0, batch: int = 100) -> dict:
+def sim_eval(ck, bank, obj, pts, mode, caster=None, obj_index: int = 0, batch: int = 100,
+             per_crop: bool = False) -> dict:
     """The model on ray-cast crops in their own camera (crop-space PnP, procedural backgrounds, no colour
     jitter): ADD(-S) recall, 5 cm 5 deg recall, median rotation error (deg), translation error (mm) and
     depth error |z_pred / z_gt - 1|. ``ck``: a single-object checkpoint file, or a PoseNet in memory
     (head ``obj_index``; its train / eval mode is restored). ``caster`` (the object's MeshRaycaster) and a
-    model with the amodal mask: also "<mode> + silhouette" (predict's refine), under "silhouette"."""
+    model with the amodal mask: also "<mode> + silhouette" (predict's refine), under "silhouette".
+    ``per_crop``: also each crop's rotation error (deg), "re_deg", and whether ADD(-S) holds, "add_s_ok"."""
     import torch
 
     from texpose.eval.pose_metrics import AdiMetric, add_error, re_te
@@ -174,9 +176,12 @@ def sim_eval(ck, bank, obj, pts, mode, caster=None, obj_index: int = 0, batch: i
             errs.append(e); re.append(a[0]); te.append(b[0])
             dz.append(abs(T[2, 3] / bank.T_m2c[i][2, 3] - 1.0))
         errs, re, te = map(np.asarray, (errs, re, te))
-        return {"add_s_recall": float(np.mean(errs < 0.1 * obj.diameter)),
-                "cm5deg5_recall": float(np.mean((re < 5) & (te < 50))), "median_re_deg": float(np.median(re)),
-                "median_te_mm": float(np.median(te)), "median_depth_error": float(np.median(dz))}
+        r = {"add_s_recall": float(np.mean(errs < 0.1 * obj.diameter)),
+             "cm5deg5_recall": float(np.mean((re < 5) & (te < 50))), "median_re_deg": float(np.median(re)),
+             "median_te_mm": float(np.median(te)), "median_depth_error": float(np.median(dz))}
+        if per_crop:
+            r.update(re_deg=re.tolist(), add_s_ok=(errs < 0.1 * obj.diameter).tolist())
+        return r
 
     res = score(poses[""])
     if poses["silhouette"]:

@@ -20,7 +20,8 @@ REPO = Path(__file__).resolve().parents[1]
 LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 
 # tiny sizes: the whole loop for one object in about a minute on one core
-TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16},
+TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16,
+                 "augment": {"clutter_images": 4, "clutter_size": 32}},
         "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
         "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
         "finetune": {"minutes": None, "iterations": 40}, "report": {"overlay_frames": 2},

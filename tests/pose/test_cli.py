@@ -13,13 +13,13 @@ from texpose.pose.train import load_checkpoint
 
 def test_train_pose_and_predict_cli(tiny_bop, tmp_path, capsys):
     out = tmp_path / "model"
-    rc = main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "24",
+    rc = main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "24",
                "--iterations", "2", "--batch-size", "4", "--input-size", "32", "--threads", "1", "--quiet"])
     assert rc == 0
     ck = load_checkpoint(out / "checkpoint.pt")
     assert ck["iteration"] == 2 and ck["obj_ids"] == [1] and ck["config"]["num_synth"] == 24
     # fine-tune from it on the BOP scene's own GT crops (as the self-supervision loop does)
-    rc = main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "ft"),
+    rc = main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "ft"),
                "--train-dataset", str(tiny_bop), "--train-split", "test", "--fine-tune", str(out / "checkpoint.pt"),
                "--iterations", "2", "--batch-size", "4", "--input-size", "32", "--threads", "1", "--quiet"])
     assert rc == 0
@@ -83,7 +83,7 @@ def test_predict_cli_writes_the_trained_models_poses(trained, tiny_bop, tmp_path
 
 def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     out = tmp_path / "head"
-    assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "8",
+    assert main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(out), "--synth-crops", "8",
                  "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--patch-pnp", "--amodal-mask",
                  "--threads", "1", "--quiet"]) == 0
     for mode in ("head", "hybrid"):
@@ -108,7 +108,7 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     assert "bad_cal.json: depth factors" in capsys.readouterr().err
     # a PnP-only model cannot serve the head modes: clear error
     plain = tmp_path / "plain"
-    assert main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",
+    assert main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(plain), "--synth-crops",
                  "8", "--iterations", "1", "--batch-size", "4", "--input-size", "32", "--threads", "1",
                  "--no-patch-pnp", "--no-amodal-mask", "--quiet"]) == 0
     capsys.readouterr()
@@ -133,3 +133,23 @@ def test_patch_pnp_head_modes(tiny_bop, tmp_path, capsys):
     np.testing.assert_allclose([e.T_m2c for e in auto], [e.T_m2c for e in fit], atol=1e-9)
     assert main(["predict", "--checkpoint", str(plain / "checkpoint.pt"), "--dataset", str(tiny_bop), "--scene-id",
                  "0", "--images", "0,1", "--out", str(tmp_path / "auto_plain"), "--threads", "1", "--quiet"]) == 0
+
+
+def test_train_pose_clutter_and_glossy_flags_reach_the_config():
+    import argparse
+
+    from texpose.pose.cli import add_pose_parsers, recipe_from_args
+
+    ap = argparse.ArgumentParser()
+    add_pose_parsers(ap.add_subparsers(dest="cmd"))
+    base = ["train-pose", "--dataset", "D", "--obj-ids", "9", "--out", "O"]
+    rec = recipe_from_args(ap.parse_args(base), [9], (550.0, 1250.0))  # the CPU recipe: both
+    assert rec.augment.backgrounds == "clutter" and (rec.p_specular, rec.object_jitter) == (0.5, 0.3)
+    mild = recipe_from_args(ap.parse_args(base + ["--augment", "mild"]), [9], (550.0, 1250.0))
+    assert mild.augment.backgrounds == "procedural"
+    cfg = recipe_from_args(ap.parse_args(base + ["--clutter", "--glossy", "--augment", "strong"]), [9], (550.0, 1250.0))
+    assert cfg.augment.backgrounds == "clutter" and cfg.augment.p_dropout == 0.5  # strong, over clutter
+    assert (cfg.p_specular, cfg.object_jitter) == (0.5, 0.3)
+    own = recipe_from_args(ap.parse_args(base + ["--augment", "mild", "--clutter", "--backgrounds", "photos"]), [9],
+                           (550.0, 1250.0))
+    assert own.augment.background_dir == "photos" and own.augment.backgrounds == "procedural"

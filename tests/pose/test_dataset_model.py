@@ -151,7 +151,8 @@ def test_train_pose_defaults_are_the_cpu_recipe(tmp_path):
                                                               "--no-patch-pnp", "--views", "sphere"]),
                             [1, 5], (550.0, 1250.0))
     assert (over.iterations, over.model.input_size, over.model.patch_pnp, over.views) == (50, 128, False, "sphere")
-    assert cfg.model.amodal_mask and cfg.augment.p_dropout == 0 and cfg.augment.backgrounds == "procedural"
+    assert cfg.model.amodal_mask and cfg.augment.p_dropout == 0 and cfg.augment.backgrounds == "clutter"
+    assert (cfg.p_specular, cfg.object_jitter) == (0.5, 0.3)
     no_amodal = recipe_from_args(build_parser().parse_args(argv + ["--no-amodal-mask"]), [1, 5], (550.0, 1250.0))
     assert not no_amodal.model.amodal_mask
     assert (cfg.encoder_lr, cfg.freeze_encoder, cfg.refresh_workers, cfg.supersample) == (None, False, 0, 2)
@@ -170,7 +171,7 @@ def test_train_pose_defaults_are_the_cpu_recipe(tmp_path):
 
 def test_gpu_preset_without_cuda_says_so_before_any_work(tiny_bop, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # as here, also on a machine with a GPU
-    rc = main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "g"),
+    rc = main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "g"),
                "--preset", "gpu", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 1 and "device 'cuda'" in err and "sees no CUDA device" in err and "--device cpu" in err

@@ -137,7 +137,7 @@ def test_train_pose_rejects_a_budget_that_cannot_end(value, tiny_bop, tmp_path, 
     from texpose.cli import main
 
     with pytest.raises(SystemExit) as e:
-        main(["train-pose", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "o"),
+        main(["train-pose", "--augment", "mild", "--dataset", str(tiny_bop), "--obj-ids", "1", "--out", str(tmp_path / "o"),
               "--minutes", value])
     assert e.value.code == 2 and "--minutes" in capsys.readouterr().err
     with pytest.raises(ValueError, match="minutes"):

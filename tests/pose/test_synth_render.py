@@ -135,3 +135,28 @@ def test_render_crop_coverage_is_soft_at_the_silhouette():
     point = render_crop(caster, T, K, bbox, 64, box, np.random.default_rng(0),
                         SynthConfig(p_occluder=0.0, supersample=1))["fg"]
     assert set(np.unique(point)) <= {0, 255}
+
+
+def test_glossy_crops_add_a_highlight_and_plain_ones_keep_their_draws():
+    """p_specular: a Blinn-Phong highlight brightens the sphere where n is the half vector's direction; with
+    the defaults the crops (and the generator's draws) are those of before the option."""
+    caster = MeshRaycaster(_sphere(40.0))
+    T = make_T(np.eye(3), np.array([0.0, 0.0, 1000.0]))
+    box = NocsBox.from_bounds(caster.mesh.bbox_min, caster.mesh.bbox_max)
+    bbox = projected_bbox(caster.mesh, T, K)
+    plain_cfg = SynthConfig(p_occluder=0.0)
+
+    def crop(cfg, seed=3):
+        rng = np.random.default_rng(seed)
+        return render_crop(caster, T, K, bbox, 64, box, rng, cfg)["rgb"].astype(float), rng.uniform()
+
+    plain, after_plain = crop(plain_cfg)
+    glossy, _ = crop(SynthConfig(p_occluder=0.0, p_specular=1.0, specular=(0.8, 0.8), shininess=(30.0, 30.0)))
+    gain = (glossy - plain).mean(-1)
+    lit = gain[plain.mean(-1) > 0]
+    assert gain.min() >= -1 and lit.max() > 15  # a highlight (clipped at white), nowhere darker
+    assert (lit > 5).mean() < 0.3                # and a small one (exponent 30)
+    jit, _ = crop(SynthConfig(p_occluder=0.0, object_jitter=0.3))
+    assert np.abs(jit - plain).max() > 5
+    again, after_again = crop(SynthConfig(p_occluder=0.0, p_specular=0.0, object_jitter=0.0))
+    assert np.array_equal(again, plain) and after_again == after_plain

@@ -138,19 +138,28 @@ def coarse_dropout(x: torch.Tensor, use: torch.Tensor, fraction: float, cell: fl
 class Augmenter:
     """Built from an AugmentConfig; call on (B, 3, S, S) float images in [0, 1]."""
 
-    def __init__(self, cfg: AugmentConfig):
+    def __init__(self, cfg: AugmentConfig, clutter: torch.Tensor | None = None):
+        """``clutter`` (N, 3, H, W) in [0, 1]: the photo pool of ``backgrounds="clutter"``
+        (texpose.pose.clutter; the caller knows the models)."""
         self.cfg = cfg
         # windows of at most the whole (square, resized) folder photo, or half a panorama's height
         if cfg.background_dir:
             self.photos = load_backgrounds(cfg.background_dir)
             self.max_window = self.photos.shape[-1]
+        elif cfg.backgrounds == "clutter":
+            if clutter is None:
+                raise ValueError("augment.backgrounds=clutter: no clutter images given (train_pose makes them "
+                                 "from the dataset's models)")
+            # half the image at most: a window then holds a few models at the target's scale
+            self.photos, self.max_window = clutter, clutter.shape[-1] // 2
         elif cfg.backgrounds in ("hdri", "mixed"):
             self.photos = load_hdri_backgrounds()
             self.max_window = min(self.photos.shape[-2:]) // 2
         else:
             self.photos = None
         # the share of procedural backgrounds: all without photos, cfg.p_procedural when mixed
-        self.p_procedural = (1.0 if self.photos is None else cfg.p_procedural if cfg.backgrounds == "mixed" else 0.0)
+        self.p_procedural = (1.0 if self.photos is None else
+                             cfg.p_procedural if cfg.backgrounds in ("mixed", "clutter") else 0.0)
 
     @property
     def backgrounds(self) -> torch.Tensor | None:

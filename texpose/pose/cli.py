@@ -68,6 +68,12 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--augment", choices=["preset", "mild", "strong"], default="preset",
                    help="mild colour jitter over procedural backgrounds, or GDR-Net-strength augmentation (colour "
                         "multiply, contrast, coarse dropout, blur, noise) over photo backgrounds (the bundled HDRIs)")
+    t.add_argument("--clutter", action="store_true",
+                   help="backgrounds of the dataset's other CAD models ray cast in front of photo windows "
+                        "(texpose.pose.clutter); with --backgrounds DIR your photos win")
+    t.add_argument("--glossy", action="store_true",
+                   help="ray-cast crops with highlights in half of them and the object's colours jittered "
+                        "(p_specular 0.5, object_jitter 0.3)")
     t.add_argument("--amodal-mask", dest="amodal_mask", action="store_true", default=None,
                    help="also the amodal mask, which predict's silhouette fit of the translation needs (both presets "
                         "have it; --no-amodal-mask: without)")
@@ -181,6 +187,10 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
                                           ("objects_per_frame", args.objects_per_frame)) if v is not None})
     scenes = apply_scene_execution_arguments(scenes, args)
     aug = {"preset": cfg.augment, "mild": AugmentConfig(), "strong": strong_augment()}[args.augment]
+    if args.clutter and not args.backgrounds:
+        aug = replace(aug, backgrounds="clutter")
+    if args.glossy:
+        given.update(p_specular=0.5, object_jitter=0.3)
     return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(aug, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,

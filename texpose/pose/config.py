@@ -63,8 +63,13 @@ class AugmentConfig:
     p_background: float = 1.0         # replace the background where a foreground mask is known
     background_dir: str | None = None  # folder of photos (e.g. a loop's own unlabelled training photos)
     backgrounds: str = "procedural"   # without background_dir: procedural (colour fields + noise) | hdri
-                                      # (random crops of the real HDR photos bundled with Blender) | mixed
-    p_procedural: float = 0.25        # "mixed" / background_dir: share of procedural backgrounds
+                                      # (random crops of the real HDR photos bundled with Blender) | mixed |
+                                      # clutter (the dataset's other CAD models ray cast in front of those:
+                                      # texpose.pose.clutter; made when training starts, cached in OUT)
+    p_procedural: float = 0.25        # "mixed" / "clutter" / background_dir: share of procedural backgrounds
+    clutter_images: int = 400         # "clutter": images of clutter_size px, clutter_objects models each
+    clutter_size: int = 256
+    clutter_objects: tuple[int, int] = (3, 8)
     brightness: float = 0.3
     contrast: float = 0.3
     saturation: float = 0.3
@@ -87,8 +92,14 @@ class AugmentConfig:
     enabled: bool = True
 
     def __post_init__(self):
-        if self.backgrounds not in ("procedural", "hdri", "mixed"):
-            raise ValueError(f"augment.backgrounds must be procedural, hdri or mixed, got {self.backgrounds!r}")
+        if self.backgrounds not in ("procedural", "hdri", "mixed", "clutter"):
+            raise ValueError(f"augment.backgrounds must be procedural, hdri, mixed or clutter, got {self.backgrounds!r}")
+        if self.clutter_images < 1 or self.clutter_size < 16:
+            raise ValueError(f"augment.clutter_images must be >= 1 and clutter_size >= 16, got "
+                             f"{self.clutter_images} and {self.clutter_size}")
+        lo, hi = self.clutter_objects
+        if not 0 <= lo <= hi:
+            raise ValueError(f"augment.clutter_objects must be (min, max) with 0 <= min <= max, got {self.clutter_objects}")
 
 
 def strong_augment(**overrides) -> AugmentConfig:
@@ -130,6 +141,8 @@ class PoseTrainConfig:
     checkpoint_every_s: float = 120.0
     num_synth: int = 2000             # ray-cast crops per object (CAD colours, random backgrounds)
     supersample: int = 2              # rays per pixel side of the ray-cast crops (area-averaged; 1: point samples)
+    p_specular: float = 0.0           # ray-cast crops with highlights, and the object's colour jitter
+    object_jitter: float = 0.0        # (texpose.pose.synth.SynthConfig)
     refresh_workers: int = 0          # processes that ray cast new crops during training into the bank (each
                                       # replaces the oldest), so that crops repeat less; 0: a fixed bank
     views: str = "sphere"             # rotations of the ray-cast crops: uniform, or "upper" (camera above the
@@ -151,6 +164,9 @@ class PoseTrainConfig:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        if not (0 <= self.p_specular <= 1 and 0 <= self.object_jitter < 1):
+            raise ValueError(f"p_specular must be in [0, 1] and object_jitter in [0, 1), got {self.p_specular}, "
+                             f"{self.object_jitter}")
         if self.supersample < 1 or self.refresh_workers < 0:
             raise ValueError(f"supersample must be >= 1 and refresh_workers >= 0, got {self.supersample}, "
                              f"{self.refresh_workers}")
@@ -167,8 +183,12 @@ def pose_recipe(preset: str = "cpu") -> PoseTrainConfig:
     (its translation, used by the hybrid pose, halves the depth error), the amodal mask (predict fits the
     translation to it: on held-out crops of the duck 2.5 -> 0.9 % median depth error), 3000 ray-cast crops per
     object from the upper hemisphere (LineMOD / BOP PBR views, model +z up; lit from the camera's side,
-    2 x 2 rays per pixel), the mild augmentation over procedural backgrounds (GDR-Net-strength
-    augmentation, :func:`strong_augment` / ``--augment strong``, is not yet measured at this budget),
+    2 x 2 rays per pixel; glossy highlights in half of them and the object's colours jittered), the mild
+    augmentation over clutter backgrounds (the dataset's other models ray cast in front of photo windows:
+    texpose.pose.clutter). On the duck (6000 iterations) the clutter and the glossy look took LM-O from 8.7
+    to 24.6 % ADD(-S) (rotation 23.8 -> 15.1 deg, depth 3.97 -> 1.53 %) and held-out Blender renders from
+    12.5 to 27.5 %; GDR-Net-strength augmentation (:func:`strong_augment`, ``--augment strong``) over the
+    clutter reached 12.7 % there (docs/experiments.md, 2026-12-21),
     8000 iterations of 32 (31-61 min on 2 cores, which ran at 70-160 crops/s on this project's machines). gpu: the paper's sizes: 256 px crops, 128 x 128
     maps, the pretrained encoder at GDR-Net's learning rate 1e-4 (the heads at 1e-3), GDR-Net-strength
     augmentation over photo backgrounds, the amodal mask, 4000 crops per object (0.5 GB each at 256 px,
@@ -176,7 +196,8 @@ def pose_recipe(preset: str = "cpu") -> PoseTrainConfig:
     """
     if preset == "cpu":
         return PoseTrainConfig(model=PoseModelConfig(patch_pnp=True, amodal_mask=True), num_synth=3000, views="upper",
-                               iterations=8000)
+                               iterations=8000, augment=AugmentConfig(backgrounds="clutter"), p_specular=0.5,
+                               object_jitter=0.3)
     if preset == "gpu":
         return PoseTrainConfig(model=PoseModelConfig(input_size=256, backbone="efficientnet-lite0", patch_pnp=True,
                                                      amodal_mask=True),

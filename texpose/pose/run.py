@@ -9,6 +9,8 @@ import numpy as np
 
 from ..data.bop import BopDataset
 from ..data.io import DataError
+from ..config import seed_sequence
+from ..data.io import atomic_path
 from ..runinfo import check_device
 from .bank import CropBank
 from .config import PoseModelConfig, PoseTrainConfig
@@ -43,7 +45,49 @@ def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
     """File name of the ray-cast crops of a training run in its folder (reused by a fine-tune)."""
     # v2: each crop from its own generator (synth_bank), the same with any number of workers;
     # v3: lit from the camera's side, area-sampled (ss: rays per pixel side), coverage as fg
-    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_ss{cfg.supersample}_s{cfg.seed}_v3.npz"
+    look = f"_spec{cfg.p_specular:g}_oj{cfg.object_jitter:g}" if cfg.p_specular or cfg.object_jitter else ""
+    return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_ss{cfg.supersample}{look}_s{cfg.seed}_v3.npz"
+
+
+def clutter_backgrounds(ds: BopDataset, cfg: PoseTrainConfig, synth: SynthConfig, out: Path, resume: bool,
+                        progress: bool):
+    """The clutter images of ``augment.backgrounds="clutter"`` (texpose.pose.clutter), cached in OUT: the
+    dataset's models other than the trained ones (all of them where there are no others) in front of photo
+    and procedural backgrounds, at the training distances, seen with the dataset camera's focal length."""
+    import torch
+
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+    from .augment import Augmenter
+    from .clutter import clutter_images, clutter_tensor
+
+    a = cfg.augment
+    ids = sorted(set(ds.models_info) - set(cfg.obj_ids)) or list(cfg.obj_ids)
+    key = f"{a.clutter_images}_{a.clutter_size}_{a.clutter_objects[0]}-{a.clutter_objects[1]}_s{cfg.seed}_" \
+          f"{'-'.join(map(str, ids))}"
+    cache = out / f"clutter_{key}.npz"
+    if resume and cache.is_file():
+        with np.load(cache) as z:
+            return clutter_tensor(z["images"])
+    ss = seed_sequence(cfg.seed, "clutter")
+    rng = np.random.default_rng(ss)
+    gen = torch.Generator().manual_seed(int(ss.generate_state(1)[0]))
+    base = Augmenter(replace(a, backgrounds="mixed" if _has_hdris() else "procedural")).background(
+        a.clutter_images, a.clutter_size, gen).permute(0, 2, 3, 1).numpy()
+    casters = [MeshRaycaster(load_mesh(ds.model_path(o))) for o in ids]
+    imgs = clutter_images(casters, a.clutter_images, a.clutter_size, 0.5 * (synth.fx + synth.fy),
+                          tuple(cfg.depth_mm), rng, base, tuple(a.clutter_objects), progress)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(cache) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, images=imgs)
+    return clutter_tensor(imgs)
+
+
+def _has_hdris() -> bool:
+    from ..render.recipes import bundled_hdris
+
+    return bool(bundled_hdris())
 
 
 def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
@@ -69,7 +113,8 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
         cfg = replace(cfg, model=PoseModelConfig(**mc))  # the caller's config stays as it was
     S = cfg.model.input_size
     objs, casters = load_objects(ds, list(cfg.obj_ids))
-    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample)
+    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample,
+                             p_specular=cfg.p_specular, object_jitter=cfg.object_jitter)
     rng = np.random.default_rng(cfg.seed)
     banks = []
     if cfg.num_synth > 0:
@@ -105,7 +150,11 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
         stream = CropStream([c.mesh for c in casters], [o.syms for o in objs], cfg.num_synth, S, cfg.seed, synth,
                             cfg.refresh_workers)
     try:
-        trainer = PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress, stream=stream)
+        # a folder of photos (background_dir) wins over the clutter
+        clutter = (clutter_backgrounds(ds, cfg, synth, out, resume, progress)
+                   if cfg.augment.backgrounds == "clutter" and not cfg.augment.background_dir else None)
+        trainer = PoseTrainer(cfg, objs, CropBank.concat(banks), out, resume=resume, progress=progress, stream=stream,
+                              clutter=clutter)
         trainer.after_step = after_step
     except BaseException:
         if stream is not None:

@@ -54,6 +54,14 @@ class SynthConfig:
     ambient: tuple[float, float] = (0.35, 0.8)
     tint: float = 0.15                               # light colour: each channel x U(1 - tint, 1 + tint)
     supersample: int = 2                             # rays per pixel side, averaged over the pixel (1: point samples)
+    # the object's look beyond the CAD's Lambert colours (real plastic is glossy, photos and Cycles renders
+    # differ from the CAD in saturation and contrast): Blinn-Phong highlights in p_specular of the crops,
+    # strength U(specular) and exponent U(shininess); the object's colours through gamma U(1/(1+j), 1+j)
+    # and saturation U(1-j, 1+j), j = object_jitter. 0 / 0: the plain Lambert crops (and the same draws)
+    p_specular: float = 0.0
+    specular: tuple[float, float] = (0.2, 0.8)
+    shininess: tuple[float, float] = (10.0, 80.0)
+    object_jitter: float = 0.0
     zoom_shift: float = 0.25
     zoom_scale: float = 0.25
     pad_scale: float = 1.5
@@ -160,7 +168,18 @@ def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbo
     amb = rng.uniform(*cfg.ambient)
     shade = amb + (1.0 - amb) * lambert(gb.normal_c, light)
     tint = rng.uniform(1.0 - cfg.tint, 1.0 + cfg.tint, size=3)
-    sub = np.where(gb.hit[..., None], np.clip(gb.color * shade[..., None] * tint, 0, 1), 0.0)
+    color = gb.color
+    if cfg.object_jitter > 0:
+        j = cfg.object_jitter
+        color = np.clip(color, 0, 1) ** rng.uniform(1 / (1 + j), 1 + j)
+        gray = color.mean(-1, keepdims=True)
+        color = gray + (color - gray) * rng.uniform(1 - j, 1 + j)
+    lit = color * shade[..., None] * tint
+    if cfg.p_specular > 0 and rng.uniform() < cfg.p_specular:
+        half = light + np.array([0.0, 0.0, -1.0])  # towards the light plus towards the camera (at -z)
+        half /= np.linalg.norm(half)
+        lit = lit + rng.uniform(*cfg.specular) * lambert(gb.normal_c, half)[..., None] ** rng.uniform(*cfg.shininess)
+    sub = np.where(gb.hit[..., None], np.clip(lit, 0, 1), 0.0)
     cover = gb.hit
     mask_full, xyz = xyz_targets(caster, T_m2c, cam_K, crop_out, nocs_box, syms)
     occ_out = np.zeros_like(mask_full)

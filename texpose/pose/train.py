@@ -160,9 +160,10 @@ class PoseTrainer(BudgetTrainer):
     stage, unit, postfix_keys = "train-pose", "crops", ("total", "xyz", "mask")
 
     def __init__(self, cfg: PoseTrainConfig, objects: list[ObjectModel], bank: CropBank, out_dir: str | Path,
-                 resume: bool = True, progress: bool = True, stream=None):
+                 resume: bool = True, progress: bool = True, stream=None, clutter: torch.Tensor | None = None):
         """``stream``: a :class:`texpose.pose.synth.CropStream` that refreshes the bank's ray-cast rows
-        during training (closed when training ends)."""
+        during training (closed when training ends); ``clutter``: the background pool of
+        ``augment.backgrounds="clutter"`` (texpose.pose.clutter)."""
         if [o.obj_id for o in objects] != list(cfg.obj_ids):
             raise ValueError(f"objects {[o.obj_id for o in objects]} do not match cfg.obj_ids {cfg.obj_ids}")
         if len(bank) == 0:
@@ -185,7 +186,7 @@ class PoseTrainer(BudgetTrainer):
             self.model = PoseNet(cfg.model, pretrained=not from_checkpoint).to(cfg.device)
         # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
         self.opt = torch.optim.AdamW(self.param_groups(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
-        self.augment = Augmenter(cfg.augment)
+        self.augment = Augmenter(cfg.augment, clutter)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.iteration, self.elapsed = 0, 0.0
