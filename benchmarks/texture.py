@@ -16,6 +16,15 @@ test photos themselves at their GT poses, the best static vertex colours for thi
 evaluation (it reads test data: a bound, not a method). Optional ablation (E_adv / E_reg on/off).
 
     python benchmarks/texture.py --objects 9 --iters 400 --pretrain-iters 400 --ablation
+    python benchmarks/texture.py --objects 9,5,12 --masks photo       # masks that do not move with the pose
+    python benchmarks/texture.py --objects 9 --masks predicted --pose-checkpoint CK
+
+``--masks``: the training views' visible masks. pose (the default): z-buffered at the noisy poses, so they
+follow a refined pose (an occluder's pixels inside the moved silhouette then pull it); photo: z-buffered at
+the GT poses, the stand-in for an estimator's visible masks (labelled so in the output: they read GT); the
+refinement's silhouette term and guard act on those; predicted: the visible masks that ``predict`` of a pose
+checkpoint gives on the training photos (jittered GT boxes, seed 0), where it found the object (other views
+fall back to photo masks, counted in the output).
 
 GT poses are read here (evaluation code) and never by texpose.texture training code.
 """
@@ -118,6 +127,18 @@ def bake_and_check(tr: TextureTrainer, mesh: Mesh, obj: int, out: Path, evaluate
     return r
 
 
+def predicted_masks(checkpoint: str, ds: BopDataset, obj: int, im_ids: list[int], out: Path) -> dict[int, np.ndarray]:
+    """{im_id: (H, W) bool} the visible mask ``predict`` gives for the object where it found a pose (the
+    jittered GT boxes of every benchmark, seed 0; the best-scoring one per image)."""
+    from texpose.data.io import read_mask
+    from texpose.pose.predict import predict_dataset, read_mask_index
+
+    predict_dataset(checkpoint, ds, [2], out, obj_ids=[obj], im_ids=im_ids, progress=False, mode="auto")
+    found = sorted(Path(out).rglob("mask_visib_index.json"))
+    index = read_mask_index(found[0]) if found else {}
+    return {im: read_mask(paths[0]).astype(bool) for (im, o), paths in index.items() if o == obj and paths}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", default="9,5,12")
@@ -151,7 +172,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "runs" / "bench_texture"))
     ap.add_argument("--figures", default=None, help="write a comparison grid PNG here per object")
+    ap.add_argument("--masks", choices=("pose", "photo", "predicted"), default="pose",
+                    help="the training masks: z-buffered at the noisy poses (pose), at GT (photo, the stand-in for "
+                         "an estimator's), or predicted by --pose-checkpoint")
+    ap.add_argument("--pose-checkpoint", default=None, help="the pose model of --masks predicted")
     args = ap.parse_args(argv)
+    if args.masks == "predicted" and not args.pose_checkpoint:
+        ap.error("--masks predicted needs --pose-checkpoint")
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     out = Path(args.out)
@@ -178,6 +205,15 @@ def main(argv=None) -> int:
                 m = compute_image_masks(casters, [g.obj_id for g in gts], Ts, K, H, W)[k].mask_visib
                 inputs[key][im] = (Ts[k], m)
         rgb = {im: scene.rgb(im) for im in train_ids}
+        # the masks the runs at noisy poses train with
+        mask_src = {"pose": "noisy"}.get(args.masks, "gt")
+        train_masks = {im: inputs[mask_src][im][1] for im in train_ids}
+        n_predicted = 0
+        if args.masks == "predicted":
+            predicted = predicted_masks(args.pose_checkpoint, ds, obj, train_ids, out / f"obj{obj}" / "predict")
+            n_predicted = len(set(predicted) & set(train_ids))
+            train_masks.update({im: m for im, m in predicted.items() if im in train_masks})
+            print(f"obj {obj}: predicted masks on {n_predicted}/{len(train_ids)} training photos", flush=True)
         # ---- evaluation targets at GT poses
         tests = []
         for im in test_ids:
@@ -212,7 +248,8 @@ def main(argv=None) -> int:
             c = MeshRaycaster(m)
             return lambda t: c.render(t["T"], t["crop"].K(t["K"]), args.crop, args.crop).color
 
-        res_obj: dict = {"n_train": len(train_ids), "n_test": len(tests)}
+        res_obj: dict = {"n_train": len(train_ids), "n_test": len(tests), "masks": args.masks,
+                         **({"n_predicted_masks": n_predicted} if args.masks == "predicted" else {})}
         res_obj["cad_colours"] = evaluate(cad_render(mesh))
         # mean colour of the training images' masked pixels (noisy masks)
         mc = np.concatenate([rgb[im][inputs["noisy"][im][1]] for im in train_ids]).mean(0) / 255.0
@@ -254,10 +291,12 @@ def main(argv=None) -> int:
                      ("noisy_reg", "noisy", False, True)]
         grids = {}
         for name, key, adv, reg in runs:
+            masks = train_masks if key == "noisy" else {im: inputs["gt"][im][1] for im in train_ids}
             views = [TextureDataset.make_view(im, rgb[im], scene.camera(im).cam_K, inputs[key][im][0], caster,
-                                              inputs[key][im][1], args.crop) for im in train_ids]
-            # the z-buffered masks came from the poses: they follow refined poses
-            dset = TextureDataset([v for v in views if v is not None], mesh, caster, args.crop, masks_from_poses=True)
+                                              masks[im], args.crop) for im in train_ids]
+            # masks z-buffered at the poses follow refined poses; masks of the photo stay
+            dset = TextureDataset([v for v in views if v is not None], mesh, caster, args.crop,
+                                  masks_from_poses=key == "noisy" and args.masks == "pose")
             cfg = TextureConfig(iters=args.iters, batch_images=args.batch_images, use_adv=adv, use_reg=reg,
                                 lr=args.lr, lr_end=args.lr / 10, lambda_transient=args.lambda_transient,
                                 texture_encoding=args.texture_encoding, static_pe_freqs=args.static_pe_freqs,
@@ -297,7 +336,8 @@ def main(argv=None) -> int:
                     return float(np.median(re)), float(np.median([np.linalg.norm(a[:3, 3] - b[:3, 3])
                                                                  for a, b in zip(Ts, T_gt)]))
                 r["pose_error_before"], r["pose_error_after"] = errs(T_in), errs(T_ref)
-                r["dropped_im_ids"] = tr.refinement_report()["dropped_im_ids"]
+                rep = tr.refinement_report()
+                r["dropped_im_ids"], r["kept_initial_im_ids"] = rep["dropped_im_ids"], rep["kept_initial_im_ids"]
             res_obj[name] = r
             print(name, json.dumps({k: v for k, v in r.items() if k != "curve"}), flush=True)
             if name == ("noisy_adv_reg" if args.no_refine_run else "noisy_refined"):  # the default: baked
@@ -325,16 +365,18 @@ def main(argv=None) -> int:
               f"{f('naive_vertex_average_gt')} | {f('noisy_adv_reg')} | {f('noisy_refined')} | {f('baked_noisy')} | "
               f"{f('gt_adv_reg')} | {f('oracle_test_fit')} |")
     if any("noisy_refined" in r for r in report["objects"].values()):
+        print(f"\ntraining masks: {args.masks}" + (" (GT visible masks, the stand-in for an estimator's)"
+                                                   if args.masks == "photo" else ""))
         print("\n| object | training-pose error before -> after (median deg / mm) | dropped views | "
-              "s without / with refinement | ratio |")
-        print("|---|---|---|---|---|")
+              "kept initial (guard) | s without / with refinement | ratio |")
+        print("|---|---|---|---|---|---|")
         for obj, r in report["objects"].items():
             if "noisy_refined" not in r:
                 continue
             q, n = r["noisy_refined"], r["noisy_adv_reg"]
             (b0, b1), (a0, a1) = q["pose_error_before"], q["pose_error_after"]
             print(f"| {obj} | {b0:.2f} / {b1:.2f} -> {a0:.2f} / {a1:.2f} | {q['dropped_im_ids']} | "
-                  f"{n['train_seconds']:.0f} / {q['train_seconds']:.0f} | {q['train_seconds'] / n['train_seconds']:.2f}x |")
+                  f"{len(q.get('kept_initial_im_ids', []))} | {n['train_seconds']:.0f} / {q['train_seconds']:.0f} | {q['train_seconds'] / n['train_seconds']:.2f}x |")
     print("\nobject | s/iter | train min | Blender render of the baked OBJ vs field (dB)")
     for obj, r in report["objects"].items():
         n = r.get("noisy_adv_reg", {})

@@ -154,3 +154,72 @@ def test_refinement_recovers_known_corrections_and_drops_a_gross_outlier(pretrai
     # measured (2026-12-20): 2.00 -> 1.43 deg and PSNR 18.0 -> 25.5 dB; issue 26's 0.5 deg / 1 mm is not reached
     assert np.median(re) < 0.85 * np.median(re0)
     assert psnr1 > psnr0 + 3.0
+
+
+def _silhouette(T: np.ndarray, caster: MeshRaycaster):
+    return caster.render(T, CAM_K, IMG_H, IMG_W, with_color=False)
+
+
+def test_the_silhouette_term_pulls_towards_the_mask_and_never_towards_occluded_pixels():
+    from texpose.texture.poses import silhouette_loss, silhouette_targets
+
+    _, real = make_object()
+    caster = MeshRaycaster(real)
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 400.0]
+    gb = _silhouette(T, caster)
+    T_mask = T.copy()
+    T_mask[0, 3] += 4.0  # the mask lies 3 px to the right (300 px focal at 400 mm)
+    given = _silhouette(T_mask, caster).hit
+    rng = np.random.default_rng(0)
+    R = torch.from_numpy(T[:3, :3]).float()
+
+    def grad(allowed):
+        q, X, w = silhouette_targets(gb.hit, gb.xyz_m, given, allowed, 10_000, rng)
+        t = torch.tensor(T[:3, 3], dtype=torch.float32, requires_grad=True)
+        loss = silhouette_loss(R, t, CAM_K, q, X, w, int(given.sum()))
+        loss.backward()
+        return q, float(loss), t.grad.numpy()
+
+    # the silhouette's left side may be occluded (allowed): only the missed pixels on the right pull
+    q, loss, g = grad(given | gb.hit)
+    assert len(q) == (given & ~gb.hit).sum() and (q[:, 0] > CAM_K[0, 2]).all()
+    assert loss > 0 and g[0] < 0 and abs(g[0]) > 5 * abs(g[1])  # move right
+    # the left side spills onto sure background: it pushes as well
+    q2, loss2, g2 = grad(given)
+    assert len(q2) > len(q) and loss2 > loss and g2[0] < g[0]
+    # an occluder hides the right half: the visible mask is inside the silhouette, nothing moves the pose
+    occluded = gb.hit & (np.arange(IMG_W)[None] > CAM_K[0, 2])
+    assert len(silhouette_targets(gb.hit, gb.xyz_m, occluded, gb.hit, 100, rng)[0]) == 0
+    q3, _, w3 = silhouette_targets(gb.hit, gb.xyz_m, given, given | gb.hit, 50, rng)
+    assert len(q3) == 50 and w3.sum() == pytest.approx((given & ~gb.hit).sum())  # a sample stands for all
+
+
+def _given_mask_trainer(pretrained, sharp_scene, iters: int, w: float, guard: bool = True):
+    from texpose.texture.config import RefineConfig, TextureConfig
+    from texpose.texture.data import TextureDataset
+    from texpose.texture.trainer import TextureTrainer
+
+    cad, real, imgs, T_gt, T_in = sharp_scene
+    cc = MeshRaycaster(cad)
+    # masks from the photos (the true silhouettes): they do not follow the poses
+    views = [TextureDataset.make_view(i, imgs[i], CAM_K, T_in[i], cc, _silhouette(T_gt[i], cc).hit, 64)
+             for i in range(1, 14)]
+    ds = TextureDataset(views, cad, cc, 64, masks_from_poses=False)
+    cfg = TextureConfig(iters=iters, batch_images=6, pixel_rays=256, use_adv=False, use_reg=False, progress=False,
+                        ckpt_every=0, refine=RefineConfig(enabled=True, w_silhouette=w, guard=guard))
+    return TextureTrainer(pretrained, ds, cfg), T_gt[1:14]
+
+
+def test_the_guard_keeps_the_initial_pose_of_a_view_that_fits_its_mask_worse(pretrained, sharp_scene):
+    tr, _ = _given_mask_trainer(pretrained, sharp_scene, 10, 0.05)
+    with torch.no_grad():
+        tr.refiner.trans[2] = torch.tensor([0.03, 0.0, 0.0])   # 12 mm sideways: the silhouette leaves its mask
+        tr.refiner.trans[3] = torch.tensor([0.0, 0.0, 0.0005])  # 0.2 mm: no worse than noise... or a bit better
+    T3 = tr.refiner.current()[3]
+    better = tr._silhouette_iou(3, T3) >= tr._silhouette_iou(3, tr.refiner.T0[3])
+    tr._guard_views()
+    assert 2 in tr.guarded and float(tr.refiner.trans[2].abs().max()) == 0.0
+    assert (3 not in tr.guarded) == better
+    rep = tr.refinement_report()
+    assert tr.ds.views[2].im_id in rep["kept_initial_im_ids"] and "IoU" in rep["views"][2]["guard"]

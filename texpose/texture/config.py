@@ -114,6 +114,19 @@ class RefineConfig:
     # no common model-frame drift of all views (PoseRefiner.fix_gauge); off: on the synthetic object
     # above it ended at 3.0 deg / 4.3 mm against 1.6 / 2.5 without (the noise's own mean is not zero)
     fix_gauge: bool = False
+    # where the views' masks came from the photo (or an estimator), not from the poses: a term that pulls
+    # the model's silhouette over the mask pixels it misses (texpose.texture.poses.silhouette_loss; pixels
+    # outside the visible mask, which may be occluded, never pull), and the guard: a view whose refined
+    # silhouette fits its mask worse (IoU) than the initial one by more than guard_tol keeps its initial pose
+    w_silhouette: float = 1.0    # benchmarks/refine_silhouette.py: 0.1 / 1 / 10 in docs/experiments.md
+    silhouette_points: int = 256  # missed mask pixels per view and step
+    guard: bool = True
+    guard_tol: float = 0.0
+
+    def __post_init__(self):
+        if self.w_silhouette < 0 or self.silhouette_points < 1 or self.guard_tol < 0:
+            raise ValueError(f"refine.w_silhouette and refine.guard_tol must be >= 0 and silhouette_points >= 1, "
+                             f"got {self.w_silhouette}, {self.guard_tol} and {self.silhouette_points}")
 
 
 @dataclass

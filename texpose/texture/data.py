@@ -209,6 +209,9 @@ class TrainView:
     # (occluders); a mask re-derived at a refined pose keeps them out (TextureDataset.masks_from_poses)
     occluded: np.ndarray | None = None
     erode: int = 3
+    # (S, S) bool: the given visible mask in the crop, not eroded, where one was given (from the photo or an
+    # estimator); it does not move with a refined pose, so it anchors the refinement (silhouette term, guard)
+    given: np.ndarray | None = None
 
     @property
     def K_crop(self) -> np.ndarray:
@@ -353,11 +356,12 @@ class TextureDataset:
         m = gb.hit if mask is None else np.asarray(mask).astype(bool)
         if m.shape != (H, W):
             raise DataError(f"image {im_id}: mask is {m.shape}, image is {(H, W)}")
-        mc = _erode(crop.warp(m.astype(np.uint8), cv2.INTER_NEAREST), erode)
+        given = crop.warp(m.astype(np.uint8), cv2.INTER_NEAREST)
+        mc = _erode(given, erode)
         occl = crop.warp((gb.hit & ~m).astype(np.uint8), cv2.INTER_NEAREST).astype(bool)
         img = crop.warp(rgb).astype(np.float32) / 255.0
         return TrainView(im_id, img, mc, np.asarray(cam_K, np.float64), crop, np.asarray(T_m2c, np.float64),
-                         occl, erode)
+                         occl, erode, given.astype(bool) if mask is not None else None)
 
     @classmethod
     def from_bop(cls, root: str | Path, scene_id: int, obj_id: int, poses: dict[int, np.ndarray],

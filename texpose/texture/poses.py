@@ -116,3 +116,73 @@ def moved_rays(rays: RayBatch, M: torch.Tensor) -> RayBatch:
         safe = rays.hit & (den.abs() > 1e-6)
         t_hit = torch.where(safe, num / torch.where(safe, den, torch.ones_like(den)), rays.t_hit)
     return RayBatch(o, d, t_hit, rays.hit, rays.n_m)
+
+
+def _nearest(zero: np.ndarray):
+    """For every pixel, the (y, x) of the nearest pixel where ``zero`` (S, S) bool holds: a function of
+    (ys, xs) -> (N, 2)."""
+    import cv2
+
+    _, labels = cv2.distanceTransformWithLabels((~zero).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(zero)
+    where = np.zeros((int(labels.max()) + 1, 2), np.int64)
+    where[labels[ys, xs]] = np.stack([ys, xs], 1)
+    return lambda qy, qx: where[labels[qy, qx]]
+
+
+def _sample(ys: np.ndarray, xs: np.ndarray, n: int, rng: np.random.Generator):
+    if len(ys) > n:
+        sel = rng.choice(len(ys), n, replace=False)
+        return ys[sel], xs[sel]
+    return ys, xs
+
+
+def silhouette_targets(hit: np.ndarray, xyz_m: np.ndarray, given: np.ndarray, allowed: np.ndarray,
+                       max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the model's silhouette ``hit`` (S, S) at the current pose disagrees with a given *visible* mask
+    (S, S), as pairs of a target pixel q (x, y) and the model point X (model frame, mm, from ``xyz_m``
+    (S, S, 3)) whose projection should move there:
+      missed  a mask pixel outside the silhouette: an error whatever hides what; X is the silhouette
+              pixel nearest to it;
+      spilled a silhouette pixel outside ``allowed`` (the mask and wherever the object may be hidden, e.g.
+              the initial silhouette): q is the nearest allowed pixel.
+    A silhouette pixel outside the visible mask but inside ``allowed`` may be occluded: it never moves the
+    pose. Returns q (N, 2), X (N, 3) and the weight of each pair (N,) (the pixels a sampled pair stands
+    for: at most ``max_points`` per side)."""
+    qs, Xs, ws = [np.zeros((0, 2))], [np.zeros((0, 3))], [np.zeros(0)]
+    if hit.any():
+        miss = given & ~hit
+        if miss.any():
+            qy, qx = np.nonzero(miss)
+            n = len(qy)
+            qy, qx = _sample(qy, qx, max_points, rng)
+            py, px = _nearest(hit)(qy, qx).T
+            qs.append(np.stack([qx, qy], 1)), Xs.append(xyz_m[py, px]), ws.append(np.full(len(qy), n / len(qy)))
+        spill = hit & ~allowed
+        if spill.any() and allowed.any():
+            py, px = np.nonzero(spill)
+            n = len(py)
+            py, px = _sample(py, px, max_points, rng)
+            qy, qx = _nearest(allowed)(py, px).T
+            qs.append(np.stack([qx, qy], 1)), Xs.append(xyz_m[py, px]), ws.append(np.full(len(py), n / len(py)))
+    return (np.concatenate(qs).astype(np.float64), np.concatenate(Xs).astype(np.float64),
+            np.concatenate(ws).astype(np.float64))
+
+
+def silhouette_loss(R: torch.Tensor, t: torch.Tensor, K: np.ndarray, q: np.ndarray, X: np.ndarray,
+                    w: np.ndarray, n_mask: int) -> torch.Tensor:
+    """Sum over the pairs of :func:`silhouette_targets` (q (N, 2), X (N, 3), weights w (N,)) of the image
+    distance (px) from q to X projected at the pose (R (3, 3), t (3,), differentiable) by K (3, 3), over the
+    mask's pixel count ``n_mask``: the disagreeing area weighted by how far it lies off."""
+    Xt = torch.as_tensor(X, dtype=R.dtype, device=R.device)
+    Kt = torch.as_tensor(K, dtype=R.dtype, device=R.device)
+    p = Xt @ R.T + t
+    uv = (p @ Kt.T)[:, :2] / p[:, 2:3].clamp_min(1e-6)
+    d = (uv - torch.as_tensor(q, dtype=R.dtype, device=R.device)).norm(dim=-1)
+    return (d * torch.as_tensor(w, dtype=R.dtype, device=R.device)).sum() / max(int(n_mask), 1)
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    u = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / u) if u else 0.0

@@ -251,6 +251,8 @@ class TextureTrainer:
         self.active = np.ones(V, bool)
         self.residual = np.full(V, np.nan)       # running mean colour residual (MSE) per view
         self.dropped: dict[int, str] = {}        # view index -> why it was dropped
+        self.guarded: dict[int, str] = {}        # view index -> why it keeps its initial pose (the guard)
+        self.iou0: dict[int, float] = {}         # the initial silhouette's IoU with the given mask
         rc = cfg.refine
         if rc.enabled:
             from .poses import PoseRefiner
@@ -288,12 +290,14 @@ class TextureTrainer:
         deg, mm = self.refiner.corrections()
         views = [{"im_id": int(v.im_id), "rot_deg": float(deg[i]), "trans_mm": float(mm[i]),
                   "residual_mse": None if np.isnan(self.residual[i]) else float(self.residual[i]),
-                  "dropped": i in self.dropped, **({"why": self.dropped[i]} if i in self.dropped else {})}
+                  "dropped": i in self.dropped, **({"why": self.dropped[i]} if i in self.dropped else {}),
+                  "kept_initial": i in self.guarded, **({"guard": self.guarded[i]} if i in self.guarded else {})}
                  for i, v in enumerate(self.ds.views)]
         keep = self.active
         return {"enabled": True, "median_rot_deg": float(np.median(deg[keep])),
                 "median_trans_mm": float(np.median(mm[keep])),
-                "dropped_im_ids": [int(self.ds.views[i].im_id) for i in sorted(self.dropped)], "views": views}
+                "dropped_im_ids": [int(self.ds.views[i].im_id) for i in sorted(self.dropped)],
+                "kept_initial_im_ids": [int(self.ds.views[i].im_id) for i in sorted(self.guarded)], "views": views}
 
     def _follow_corrections(self, rays: RayBatch, view: torch.Tensor, idx: np.ndarray, T_cur: np.ndarray
                             ) -> RayBatch:
@@ -309,6 +313,56 @@ class TextureTrainer:
         lookup = torch.full((len(self.ds),), -1, dtype=torch.long, device=self.dev)
         lookup[u] = torch.arange(len(uniq), device=self.dev)
         return moved_rays(rays, M[lookup[view]])
+
+    def _silhouette_term(self, idx: np.ndarray, T_cur: np.ndarray) -> torch.Tensor | None:
+        """The mean over the batch's views with a given mask of texpose.texture.poses.silhouette_loss at their
+        current poses (differentiable in the corrections); None where no view misses any mask pixel."""
+        from .poses import silhouette_loss, silhouette_targets
+
+        S, rc = self.ds.crop_size, self.cfg.refine
+        uniq, pos = np.unique(idx, return_index=True)
+        terms = []
+        for i, p in zip(uniq, pos):
+            v = self.ds.views[int(i)]
+            if v.given is None or not self.active[i] or int(i) in self.guarded:
+                continue
+            gb = self.ds.caster.render(T_cur[p], v.K_crop, S, S, with_color=False)
+            # the object may hide behind an occluder where the initial silhouette left the mask, nowhere else
+            allowed = v.given | v.occluded if v.occluded is not None else v.given
+            q, X, w = silhouette_targets(gb.hit, gb.xyz_m, v.given, allowed, rc.silhouette_points, self.rng)
+            if len(q) == 0:
+                continue
+            R, t = self.refiner.poses_torch(torch.as_tensor([int(i)], device=self.dev))
+            terms.append(silhouette_loss(R[0], t[0], v.K_crop, q, X, w, int(v.given.sum())))
+        return torch.stack(terms).mean() if terms else None
+
+    def _silhouette_iou(self, i: int, T: np.ndarray) -> float:
+        from .poses import mask_iou
+
+        v, S = self.ds.views[i], self.ds.crop_size
+        return mask_iou(self.ds.caster.render(T, v.K_crop, S, S, with_color=False).hit, v.given)
+
+    def _guard_views(self) -> None:
+        """The guard: a view (with a given mask) whose refined silhouette fits that mask worse than its initial
+        one keeps its initial pose from then on."""
+        rc = self.cfg.refine
+        if not rc.guard or self.ds.masks_from_poses:
+            return
+        T = self.refiner.current()
+        for i in np.flatnonzero(self.active):
+            i = int(i)
+            v = self.ds.views[i]
+            if v.given is None or i in self.guarded:
+                continue
+            if i not in self.iou0:
+                self.iou0[i] = self._silhouette_iou(i, self.refiner.T0[i])
+            iou = self._silhouette_iou(i, T[i])
+            if iou < self.iou0[i] - rc.guard_tol:
+                self.guarded[i] = f"refined silhouette IoU {iou:.3f} < initial {self.iou0[i]:.3f}"
+                with torch.no_grad():
+                    self.refiner.rot[i] = 0.0
+                    self.refiner.trans[i] = 0.0
+                log.info("texture view %d (image %d) keeps its initial pose: %s", i, v.im_id, self.guarded[i])
 
     def _check_views(self) -> None:
         """Drop views that moved beyond the bounds or fit far worse than the others; re-derive the
@@ -330,6 +384,7 @@ class TextureTrainer:
                 self.active[i] = False
                 self.dropped[int(i)] = why
                 log.warning("texture view %d (image %d) dropped: %s", i, self.ds.views[i].im_id, why)
+        self._guard_views()
         self._rederive_masks()
 
     def _rederive_masks(self) -> None:
@@ -356,7 +411,8 @@ class TextureTrainer:
         if self.refiner is not None:
             st.update(refiner=self.refiner.state_dict(), pose_opt=self.pose_opt.state_dict(),
                       pose_sched=self.pose_sched.state_dict(), active=self.active.copy(),
-                      residual=self.residual.copy(), dropped=dict(self.dropped))
+                      residual=self.residual.copy(), dropped=dict(self.dropped), guarded=dict(self.guarded),
+                      iou0=dict(self.iou0))
         _save(self.ckpt_path, st)
 
     def try_resume(self) -> bool:
@@ -393,6 +449,7 @@ class TextureTrainer:
             self.pose_opt.load_state_dict(st["pose_opt"])
             self.pose_sched.load_state_dict(st["pose_sched"])
             self.active, self.residual, self.dropped = st["active"], st["residual"], st["dropped"]
+            self.guarded, self.iou0 = dict(st.get("guarded", {})), dict(st.get("iou0", {}))
             self._rederive_masks()
         self.history, self.iteration = st["history"], st["iteration"]
 
@@ -436,6 +493,11 @@ class TextureTrainer:
                 ray_view = torch.cat([ray_view, pview.to(self.dev)])
         out = render_rays(f, rays, "texture", c.sampler, light, trans, generator=self.gen, bf16=c.bf16)
         L = rec_loss(out.full.rgb, out.full.beta, out.sigma_t, gt, m, c.lambda_transient)
+        if refining and c.refine.w_silhouette > 0 and not self.ds.masks_from_poses:
+            sil = self._silhouette_term(idx, T_cur)
+            if sil is not None:
+                L["silhouette"] = sil
+                L["total"] = L["total"] + c.refine.w_silhouette * sil
         if rf is not None:  # running per-view colour residual (outlier views)
             with torch.no_grad():
                 se = ((out.full.rgb - gt) ** 2).mean(-1)[m].double().cpu().numpy()
@@ -477,6 +539,11 @@ class TextureTrainer:
         if refining:
             self.pose_opt.step()
             self.pose_sched.step()
+            if self.guarded:  # those views keep their initial poses
+                with torch.no_grad():
+                    g = torch.as_tensor(sorted(self.guarded), device=self.dev)
+                    self.refiner.rot[g] = 0.0
+                    self.refiner.trans[g] = 0.0
             if c.refine.fix_gauge:
                 self.refiner.fix_gauge(torch.as_tensor(self.active, device=self.dev))
             if (self.iteration + 1) % c.refine.check_every == 0:
@@ -510,6 +577,7 @@ class TextureTrainer:
                 callback(self)
         if self.refiner is not None:
             self.field.set_coarse_to_fine(None)
+            self._guard_views()  # the last word on the final poses
         self.save()
         if self.out is not None:
             write_loss_curves(self.out / "texture_losses.png", self.history, "texture learning (E_tex)")
