@@ -60,12 +60,13 @@ def test_every_default_is_declared_once():
     """The loop's stage configs are the stages' own: a default the loop does not preset is the stage's."""
     from texpose.bake.bake import BakeConfig
     from texpose.pipeline.config import SelfSupConfig
-    from texpose.pose.config import PoseTrainConfig
+    from texpose.pose.config import PoseTrainConfig, pose_recipe
     from texpose.render.spec import PoseSource, RenderSettings
     from texpose.texture.config import TextureConfig
 
     cfg = SelfSupConfig(dataset="d", scene_id=2, obj_ids=[9], train_images=[1], test_images=[2], out="o")
-    assert cfg.pose.lr == PoseTrainConfig().lr and cfg.pose.augment == PoseTrainConfig().augment
+    # the loop's estimator is train-pose's CPU recipe (its clutter backgrounds), the rest the stage's defaults
+    assert cfg.pose.lr == PoseTrainConfig().lr and cfg.pose.augment == pose_recipe("cpu").augment
     assert cfg.texture.train.lambda_adv == TextureConfig().lambda_adv
     assert cfg.render.adaptive_threshold == RenderSettings().adaptive_threshold
     assert cfg.render.rot_deg == PoseSource().rot_deg and cfg.bake.padding == BakeConfig().padding

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.bop import BopDataset
-from ..data.io import DataError
 from ..config import seed_sequence
-from ..data.io import atomic_path
+from ..data.bop import BopDataset
+from ..data.io import DataError, atomic_path
 from ..runinfo import check_device
 from .bank import CropBank
 from .config import PoseModelConfig, PoseTrainConfig
