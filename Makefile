@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # the HTML reports' 3D viewer: Google's model-viewer (Apache-2.0, three.js inside), one file from npm
 VIEWER := texpose/report/vendor/model-viewer.min.js
 
-.PHONY: demo test test-fast bench clean-venv
+.PHONY: demo demo-selfsup test test-fast bench clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found (bpy 5.0.1 needs exactly Python 3.11)"; exit 1; }
@@ -30,8 +30,12 @@ $(VIEWER):
 demo: $(STAMP) $(VIEWER)
 	$(BIN)/python scripts/bake_texture.py
 
+# the self-supervision loop's own demo: photos whose only gap to the renders is the texture (~30 min)
+demo-selfsup: $(STAMP) $(VIEWER)
+	$(BIN)/texpose selfsup
+
 test: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --durations=25 tests
 
 # unit tests: no Blender renders, no end-to-end runs (a few minutes)
 test-fast: $(STAMP) $(VIEWER)

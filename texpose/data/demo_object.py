@@ -53,6 +53,28 @@ def demo_geometry(subdivisions: int = 5) -> trimesh.Trimesh:
     return m
 
 
+def capsule_geometry(subdivisions: int = 4) -> trimesh.Trimesh:
+    """A second demo shape (about 110 x 50 x 45 mm, centred): a capsule bent in its plane, flattened on
+    one side, with a knob near one end, so that neither its outline nor its surface repeats under any
+    rotation (watertight, outward normals)."""
+    s = trimesh.creation.capsule(height=70.0, radius=24.0, count=[48, 48])
+    s = s.subdivide_loop(max(0, subdivisions - 4)) if subdivisions > 4 else s
+    v = np.asarray(s.vertices, dtype=np.float64).copy()
+    # the capsule's axis is z: lay it along x and bend it upwards
+    v = v[:, [2, 0, 1]]
+    v[:, 2] += 0.006 * v[:, 0] ** 2
+    v[:, 1] *= np.where(v[:, 1] > 0, 0.8, 1.0)               # one side flatter
+    knob = np.exp(-(((v[:, 0] - 30.0) ** 2 + (v[:, 1] + 8.0) ** 2) / 150.0)) * (v[:, 2] > 0)
+    v[:, 2] += 9.0 * knob
+    m = trimesh.Trimesh(v, s.faces, process=False)
+    m.vertices -= (m.bounds[0] + m.bounds[1]) / 2.0
+    return m
+
+
+#: the demo objects by id: the rounded blob (the bake demo's) and the bent capsule
+SHAPES = {1: demo_geometry, 2: capsule_geometry}
+
+
 def cad_colours(mesh: trimesh.Trimesh, rng: np.random.Generator, smooth_iters: int = 12) -> np.ndarray:
     """What the CAD model carries: the true pattern blurred over the surface, desaturated,
     colour-cast and speckled (a scanner's vertex colours). (V, 3) in [0, 1]."""
@@ -79,18 +101,34 @@ class DemoObject:
 
 def write_demo_object(out_dir: str | Path, seed: int = 0, subdivisions: int = 5) -> DemoObject:
     """Write models/obj_000001.ply (CAD), gt/obj_000001.ply (true texture) and models_info.json."""
+    return write_demo_objects(out_dir, [OBJ_ID], seed, subdivisions)[OBJ_ID]
+
+
+def write_demo_objects(out_dir: str | Path, obj_ids: list[int], seed: int = 0,
+                       subdivisions: int = 5) -> dict[int, DemoObject]:
+    """Write models/obj_KKKKKK.ply (CAD colours), gt/obj_KKKKKK.ply (the true texture) and
+    models/models_info.json for the demo objects ``obj_ids`` (keys of :data:`SHAPES`). Object 1 is
+    the same mesh and colours as :func:`write_demo_object` writes for the same seed."""
     out = Path(out_dir)
-    rng = np.random.default_rng(seed)
-    m = demo_geometry(subdivisions)
-    V = np.asarray(m.vertices)
-    paths = {}
-    for name, cols in (("models", cad_colours(m, rng)), ("gt", true_colour(V))):
-        tm = trimesh.Trimesh(V, m.faces, vertex_colors=(cols * 255).round().astype(np.uint8), process=False)
-        p = out / name / f"obj_{OBJ_ID:06d}.ply"
-        with atomic_path(p) as tmp:
-            tmp.write_bytes(trimesh.exchange.ply.export_ply(tm, encoding="binary", vertex_normal=True))
-        paths[name] = p
-    d = model_diameter(V)
-    lo, hi = V.min(0), V.max(0)
-    write_models_info(out / "models" / "models_info.json", {OBJ_ID: ModelInfo(OBJ_ID, d, lo, hi - lo)})
-    return DemoObject(paths["models"], paths["gt"], out / "models", d)
+    unknown = sorted(set(obj_ids) - set(SHAPES))
+    if unknown:
+        raise ValueError(f"demo objects {unknown} unknown; there are {sorted(SHAPES)}")
+    objs, infos = {}, {}
+    for oid in obj_ids:
+        # object 1 keeps the generator of the seed itself (the bake demo's colours); others their own stream
+        rng = np.random.default_rng(seed if oid == OBJ_ID else np.random.SeedSequence(seed, spawn_key=(oid,)))
+        m = SHAPES[oid](subdivisions)
+        V = np.asarray(m.vertices)
+        paths = {}
+        for name, cols in (("models", cad_colours(m, rng)), ("gt", true_colour(V))):
+            tm = trimesh.Trimesh(V, m.faces, vertex_colors=(cols * 255).round().astype(np.uint8), process=False)
+            p = out / name / f"obj_{oid:06d}.ply"
+            with atomic_path(p) as tmp:
+                tmp.write_bytes(trimesh.exchange.ply.export_ply(tm, encoding="binary", vertex_normal=True))
+            paths[name] = p
+        d = model_diameter(V)
+        lo, hi = V.min(0), V.max(0)
+        infos[oid] = ModelInfo(oid, d, lo, hi - lo)
+        objs[oid] = DemoObject(paths["models"], paths["gt"], out / "models", d)
+    write_models_info(out / "models" / "models_info.json", infos)
+    return objs

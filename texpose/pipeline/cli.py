@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import logging
 from dataclasses import replace
+from pathlib import Path
 
-from ..config import ConfigError, default_of, merge, parse_overrides
+from ..config import ConfigError, default_of, from_dict, merge, parse_overrides
 from ..data.io import parse_id_list
 from ..bake.export import GLB_FRAMES
 from .config import BOXES, SCHEMES, PredictConfig
@@ -24,20 +25,24 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
                                    "Every stage is cached in OUT/<stage>/ and skipped when current; a killed run "
                                    "resumes. Sizes: see texpose/pipeline/config.py (CPU defaults fit ~1 h per "
                                    "object on 2 cores).")
-    s.add_argument("--dataset", required=True, help="BOP dataset root (models/, camera.json, SPLIT/SCENE)")
-    s.add_argument("--scene-id", type=int, required=True)
+    s.add_argument("--dataset", help="BOP dataset root (models/, camera.json, SPLIT/SCENE); without it: the "
+                   "embedded demo (texpose.pipeline.selfsup_demo: offline, photos whose only gap to the renders "
+                   "is the texture; about 30 min per object on 2 cores)")
+    s.add_argument("--scene-id", type=int, help="(dataset) the scene of the images")
     s.add_argument("--split", default="test")
-    s.add_argument("--obj-ids", required=True, help="objects, e.g. 1,5,9")
-    s.add_argument("--train-images", required=True, help="unlabelled train image ids '3,8,17' or a file of them")
-    s.add_argument("--test-images", required=True, help="test image ids or a file of them (evaluation only)")
-    s.add_argument("--out", required=True)
+    s.add_argument("--obj-ids", help="(dataset) objects, e.g. 1,5,9")
+    s.add_argument("--train-images", help="(dataset) unlabelled train image ids '3,8,17' or a file of them")
+    s.add_argument("--test-images", help="(dataset) test image ids or a file of them (evaluation only)")
+    s.add_argument("--out", help="output folder (needed with --dataset; the demo's default: runs/selfsup_demo)")
+    s.add_argument("--objects", type=int, choices=(1, 2), default=None,
+                   help="(demo) 1: the blob (default); 2: and a bent capsule")
     s.add_argument("--pose-model", help="a train-pose checkpoint that knows these objects (e.g. one model of the "
                    "dataset: restricted to them): skip pretraining")
     s.add_argument("--pose-objects", help="pretrain one model of these objects (e.g. all of the dataset's) and "
                    "restrict it to --obj-ids, so runs of the others can reuse it (with --models-dir)")
     s.add_argument("--models-dir", help="keep the pretraining (CAD renders + model) here, by its settings, shared "
                    "by every run that pretrains alike (default: in OUT)")
-    s.add_argument("--boxes", choices=BOXES, default=default_of(PredictConfig, "boxes"),
+    s.add_argument("--boxes", choices=BOXES, default=None,
                    help="boxes of the real images: detector (default: trained on scene renders of the CAD models, "
                         "or --detector) or gt-jitter (ground-truth boxes with a fixed jitter: a benchmark option, "
                         "named in the outputs)")
@@ -48,7 +53,8 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
                    help="texpose (default); pseudo: pseudo-pose self-training baseline (render-and-compare "
                         "refined predictions as labels of the real crops); gt: GT poses + masks (upper bound)")
     s.add_argument("--device", default="cpu", help="cpu or cuda")
-    s.add_argument("--threads", type=int, default=1, help="CPU threads per process (default 1)")
+    s.add_argument("--threads", type=int, default=None,
+                   help="CPU threads per process (default 1; the demo, one process: every core)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=SET_HELP)
     s.add_argument("--executor", choices=("local", "ray"), default="local",
@@ -79,17 +85,30 @@ def _report(summary: dict) -> None:
     print("gain (mean): " + ", ".join(f"{k} {v:+.4f}" for k, v in g.items() if v is not None))
 
 
+#: flags of the dataset mode, which the demo does not take
+DATASET_FLAGS = ("scene_id", "obj_ids", "train_images", "test_images", "pose_model", "pose_objects", "models_dir",
+                 "detector")
+
+
 def run_selfsup_cli(args) -> int:
     from .config import config_from_dict
     from .loop import run_selfsup
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.dataset is None:
+        return run_selfsup_demo_cli(args)
+    missing = [n for n in ("scene_id", "obj_ids", "train_images", "test_images", "out") if getattr(args, n) is None]
+    if missing:
+        raise ConfigError(f"--dataset needs {', '.join('--' + m.replace('_', '-') for m in missing)}")
+    if args.objects is not None:
+        raise ConfigError("--objects is the demo's (texpose selfsup without --dataset); with a dataset use --obj-ids")
     d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split, "obj_ids": args.obj_ids,
          "train_images": args.train_images, "test_images": args.test_images, "out": args.out,
          "pose_model": args.pose_model, "pose_objects": args.pose_objects, "models_dir": args.models_dir,
-         "detector": args.detector, "predict": {"boxes": args.boxes},
+         "detector": args.detector,
+         "predict": {"boxes": args.boxes or default_of(PredictConfig, "boxes")},
          "loops": args.loops, "scheme": args.scheme, "device": args.device,
-         "threads": args.threads, "seed": args.seed, "progress": not args.quiet}
+         "threads": args.threads or 1, "seed": args.seed, "progress": not args.quiet}
     extra = parse_overrides(args.set)
     clash = sorted(k for k in set(extra) & set(d) if not (isinstance(d[k], dict) and isinstance(extra[k], dict)))
     if isinstance(extra.get("predict"), dict):
@@ -105,6 +124,36 @@ def run_selfsup_cli(args) -> int:
             _report(summary)
         return 0
     _report(run_selfsup(cfg))
+    return 0
+
+
+def run_selfsup_demo_cli(args) -> int:
+    """``texpose selfsup`` without --dataset: the embedded demo (``--set`` keys of SelfSupDemoConfig)."""
+    from .selfsup_demo import SelfSupDemoConfig, run_selfsup_demo
+
+    given = [n for n in DATASET_FLAGS if getattr(args, n) is not None]
+    if given:
+        raise ConfigError(f"{', '.join('--' + n.replace('_', '-') for n in given)}: options of a dataset run; the "
+                          f"demo (no --dataset) makes its own photos")
+    if (args.executor, args.scheme, args.loops) != ("local", "texpose", 1) or args.boxes not in (None, "gt-jitter"):
+        raise ConfigError("the demo runs (a)-(d) itself, one loop, on jittered GT boxes, locally: --scheme, --loops, "
+                          "--boxes detector and --executor are options of a dataset run")
+    d = {"seed": args.seed, "device": args.device, "threads": args.threads, "progress": not args.quiet,
+         **({"out": args.out} if args.out else {}), **({"objects": args.objects} if args.objects else {})}
+    extra = parse_overrides(args.set)
+    clash = sorted(set(extra) & set(d))
+    if clash:
+        raise ConfigError(f"--set {clash}: use the dedicated flags for these")
+    cfg = from_dict(SelfSupDemoConfig, merge(d, extra), "texpose selfsup (demo)", Path.cwd(), path_keys=("out",))
+    rep = run_selfsup_demo(cfg)
+    m, t = rep["demo"]["add_s"], rep["demo"]["texture_psnr_vs_true"]
+    print("\ntest photos, ADD(-S) % (mean over objects):\n" + "\n".join(
+        f"  {rep['methods'][k]}: {v:.1f}" for k, v in m.items()))
+    gap = rep["gap_closed"]
+    print(f"share of the (a) -> (c) gap closed by (b): {'-' if gap is None else f'{100 * gap:.0f} %'}")
+    print(f"texture against the truth (dB): CAD {t['cad']:.2f}, learned from predicted poses "
+          f"{t['learned_predicted_poses']:.2f}, from GT poses {t['learned_gt_poses']:.2f}")
+    print(f"wrote {cfg.out}/report.html, report.json ({rep['seconds']['total']:.0f} s)")
     return 0
 
 
@@ -220,14 +269,13 @@ def _bake_demo(a: argparse.Namespace) -> int:
         i, r = pe["initial_kept"], pe["refined_kept"]
         print(f"training poses against the truth (median, {len(r['per_view'])} views kept): noisy "
               f"{i['median_rot_deg']:.2f} deg / {i['median_trans_mm']:.2f} mm -> refined {r['median_rot_deg']:.2f} "
-              f"deg / {r['median_trans_mm']:.2f} mm; dropped {pe['dropped_im_ids'] or 'none'}")
+              f"deg / {r['median_trans_mm']:.2f} mm; dropped {pe['dropped_im_ids'] or 'none'}; kept at the "
+              f"initial pose {pe.get('kept_initial_im_ids') or 'none'}")
     print(f"wrote {cfg.out}/side_by_side.png, report.json, report.html and baked/ ({rep['seconds']['total']:.0f} s)")
     return 0
 
 
 def _bake_dataset(a: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .learn_bake import BakeInputs, LearnBakeConfig, run_learn_bake
 
     missing = [n for n in ("scene_id", "obj_id") if getattr(a, n) is None]

@@ -6,8 +6,9 @@ Offline and self-contained:
 2. render "real" photos of the *true* object with Blender (Cycles, HDRI light and
    background, random views);
 3. perturb their poses like a pose estimator would (5 deg, 5 mm lateral, 2 % depth);
-4. learn the texture from the photos at the noisy poses (CAD silhouettes as masks), refining
-   each view's pose as it goes (views that move too far are dropped), bake and export it
+4. learn the texture from the photos at the noisy poses, refining each view's pose as it goes
+   (views that move too far are dropped, views whose refined silhouette fits their mask worse keep
+   their initial pose), bake and export it
    (:func:`texpose.pipeline.learn_bake.run_learn_bake`);
 5. score it on held-out photos at their true poses: the baked atlas against the true
    texture and against the photos, next to the CAD colours; the training poses against their
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bake.bake import BakeConfig
-from ..config import seed_sequence
+from ..config import ConfigError, seed_sequence
 from ..data.bop import BopDataset, GTPose, write_scene_gt
 from ..data.demo_object import OBJ_ID, write_demo_object
 from ..data.io import write_image, write_json
@@ -38,6 +39,7 @@ from .learn_bake import BakeInputs, LearnBakeConfig, render_textured, run_learn_
 from .pages import demo_page
 
 log = logging.getLogger(__name__)
+DEMO_MASKS = ("photo", "pose")
 
 
 def _demo_learn_bake() -> LearnBakeConfig:
@@ -54,6 +56,10 @@ def _demo_learn_bake() -> LearnBakeConfig:
 class DemoConfig:
     """Sizes chosen so the whole demo runs in under 10 minutes on 2 CPU cores."""
 
+    def __post_init__(self):
+        if self.masks not in DEMO_MASKS:
+            raise ConfigError(f"demo masks must be one of {DEMO_MASKS}, got {self.masks!r}")
+
     out: str = "runs/bake_demo"
     seed: int = 0
     n_train: int = 24
@@ -69,6 +75,10 @@ class DemoConfig:
     lateral_mm: float = 5.0
     depth_frac: float = 0.02
     render_device: str = "cpu"
+    # the training masks: "pose", the CAD silhouettes at the noisy poses (they move with the refined poses);
+    # "photo", the photos' visible masks as Blender wrote them, the stand-in for a pose estimator's predicted
+    # masks (they stay with the photo, so the refinement's silhouette term and guard anchor each view to it)
+    masks: str = "pose"
     learn: LearnBakeConfig = field(default_factory=_demo_learn_bake)  # its seed is this config's seed
 
 
@@ -142,9 +152,11 @@ def score_held_out(obj, scene, test: list[int], baked_path: Path, out: Path) -> 
     return scores
 
 
-def pose_errors(scene, train: list[int], initial: Path, refined: Path | None, dropped: list[int]) -> dict:
+def pose_errors(scene, train: list[int], initial: Path, refined: Path | None, dropped: list[int],
+                kept_initial: list[int] = ()) -> dict:
     """The training poses against their truth: median rotation (deg) and translation (mm) error of the
-    initial (noisy) poses and, with refinement, of the refined ones over the views kept and over all."""
+    initial (noisy) poses and, with refinement, of the refined ones over the views kept and over all
+    (``kept_initial``: the views the guard gave back their initial pose)."""
     from ..data.bop import read_scene_gt
     from ..eval.pose_metrics import re_te
 
@@ -156,12 +168,20 @@ def pose_errors(scene, train: list[int], initial: Path, refined: Path | None, dr
 
     kept = [im for im in train if im not in set(dropped)]
     res = {"what": "training poses against the true ones: median rotation (deg) / translation (mm) error; "
-                   "per_view: [deg, mm]", "initial": errors(initial, train), "dropped_im_ids": list(dropped)}
+                   "per_view: [deg, mm]", "initial": errors(initial, train), "dropped_im_ids": list(dropped),
+           "kept_initial_im_ids": list(kept_initial)}
     if refined is not None and refined.is_file():
         res["initial_kept"] = errors(initial, kept) if kept else None
         res["refined_kept"] = errors(refined, kept) if kept else None
         res["refined"] = errors(refined, train)
     return res
+
+
+def bake_inputs(cfg: DemoConfig, photos: Path, scene, train: list[int], out: Path) -> BakeInputs:
+    """What the demo learns from: the train photos at their noisy poses, with cfg.masks' masks."""
+    masks = scene.path / "mask_visib" if cfg.masks == "photo" else None
+    return BakeInputs(dataset=str(photos), scene_id=scene.scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
+                      poses=str(out / "initial_poses.json"), images=train, masks=str(masks) if masks else None)
 
 
 def run_demo(cfg: DemoConfig) -> dict:
@@ -172,14 +192,14 @@ def run_demo(cfg: DemoConfig) -> dict:
     write_run_info(out, "demo", cfg, cfg.seed)
     obj, photos, scene, train, test = make_photos(cfg, out)
     t_render = time.perf_counter() - t0
-    inp = BakeInputs(dataset=str(photos), scene_id=scene.scene_id, obj_id=OBJ_ID, out=str(out / "baked"),
-                     poses=str(out / "initial_poses.json"), images=train)
+    inp = bake_inputs(cfg, photos, scene, train, out)
     res = run_learn_bake(inp, replace(cfg.learn, seed=cfg.seed))
     t_score = time.perf_counter()
     scores = score_held_out(obj, scene, test, out / "baked" / f"obj_{OBJ_ID:06d}.obj", out)
     ref = res.report.get("pose_refinement") or {}
     poses = pose_errors(scene, train, out / "initial_poses.json",
-                        Path(ref["poses"]) if ref.get("enabled") else None, ref.get("dropped_im_ids", []))
+                        Path(ref["poses"]) if ref.get("enabled") else None, ref.get("dropped_im_ids", []),
+                        ref.get("kept_initial_im_ids", []))
     report = {
         "what": "PSNR (dB) inside the object on held-out photos at their true poses: unlit renders of the "
                 "baked atlas and of the CAD colours against the true texture and against the photos; *_wb: after "
@@ -189,6 +209,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         "side_by_side": "side_by_side.png: photo | ground truth | CAD | learned (baked), held-out views",
         "n_train": len(train), "n_test": len(test),
         "pose_noise": {"rot_deg": cfg.rot_deg, "lateral_mm": cfg.lateral_mm, "depth_frac": cfg.depth_frac},
+        "masks": ("the photos' visible masks (Blender's mask_visib: the stand-in for an estimator's predicted "
+                  "masks)" if cfg.masks == "photo" else "CAD silhouettes at the noisy poses"),
         "pose_refinement": bool(ref.get("enabled")), "pose_errors": poses,
         "seconds": {"render_photos": t_render, **res.report["seconds"],
                     "learn_and_bake": res.report["total_seconds"], "score": time.perf_counter() - t_score,

@@ -201,7 +201,7 @@ def _refinement_summary(rep: dict | None, out: Path) -> dict:
     if rep is None:
         return {"enabled": False}
     return {"enabled": True, "median_rot_deg": rep["median_rot_deg"], "median_trans_mm": rep["median_trans_mm"],
-            "dropped_im_ids": rep["dropped_im_ids"],
+            "dropped_im_ids": rep["dropped_im_ids"], "kept_initial_im_ids": rep.get("kept_initial_im_ids", []),
             "dropped": {str(v["im_id"]): v["why"] for v in rep["views"] if v["dropped"]},
             "corrections": [{"im_id": v["im_id"], "rot_deg": round(v["rot_deg"], 3), "trans_mm": round(v["trans_mm"], 3)}
                             for v in rep["views"]],

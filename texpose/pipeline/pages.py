@@ -76,8 +76,10 @@ def demo_page(out: Path, report: dict) -> Path:
         prow = [[label, len(pe[k]["per_view"]), pe[k]["median_rot_deg"], pe[k]["median_trans_mm"]]
                 for label, k in (("initial (noisy)", "initial"), ("initial, views kept", "initial_kept"),
                                  ("refined, views kept", "refined_kept")) if pe.get(k)]
-        note = (f"views dropped by the refinement: {pe['dropped_im_ids'] or 'none'}" if report.get("pose_refinement")
-                else "pose refinement off")
+        note = (f"views dropped by the refinement: {pe['dropped_im_ids'] or 'none'}; kept at their initial pose "
+                f"(their refined silhouette fitted the mask worse): {pe.get('kept_initial_im_ids') or 'none'}; "
+                f"masks: {report.get('masks', 'CAD silhouettes at the noisy poses')}"
+                if report.get("pose_refinement") else "pose refinement off")
         tables.append(Table("training poses against the truth", ["poses", "views", "median rotation error (deg)",
                                                                   "median translation error (mm)"], prow, note))
     secs = report["seconds"]
@@ -114,4 +116,43 @@ def selfsup_page(out: Path, metrics: dict, models: dict[str, str]) -> Path:
                               ["object", "metric", "before", "after", "gain"], rows)],
                 figures=_figures(out), glb=next(iter(glbs.values()), None), configs=_configs(out),
                 extra_json={"metrics.json": metrics})
+    return write_report(out, page)
+
+
+def selfsup_demo_page(out: Path, report: dict) -> Path:
+    """OUT/report.html of ``texpose selfsup`` without a dataset: (a)-(d) per object, the texture against
+    the truth, the figures and the texture learned from the predicted poses in 3D."""
+    metrics, methods = report["metrics"], report["methods"]
+    objs = sorted(next(iter(metrics.values()))["per_object"], key=int)
+    cols = [("add_s_recall", "ADD(-S) %"), ("proj2d_recall", "proj-2D %"), ("cm5deg5_recall", "5cm5deg %"),
+            ("median_re_deg", "median rotation error (deg)"), ("median_depth_error", "median depth error (%)")]
+    rows = [[methods[k], o] + [metrics[k]["per_object"][o].get(c) for c, _ in cols] for k in methods for o in objs]
+    rows += [[methods[k], "mean"] + [metrics[k]["mean"].get(c) for c, _ in cols] for k in methods]
+    d = report["demo"]
+    gap = report.get("gap_closed")
+    tables = [Table("test photos: (a)-(d) per object", ["method", "object", *[n for _, n in cols]], rows,
+                    f"boxes: {report['boxes']}; share of the (a) -> (c) gap that (b) closes: "
+                    f"{'-' if gap is None else f'{100 * gap:.0f} %'}")]
+    tex = report["texture"]
+    keys = list(d["texture_psnr_vs_true"])
+    trow = [[o] + [tex["per_object"][o][k] for k in keys] + [tex["per_object"][o][f"{k}_wb"] for k in keys]
+            for o in tex["per_object"]]
+    tables.append(Table("texture against the truth: masked PSNR (dB) of unlit renders at the test poses",
+                        ["object", *keys, *[f"{k} (white-balanced)" for k in keys]], trow))
+    secs = report["seconds"]
+    tables.append(Table("time (s)", list(secs), [[secs[k] for k in secs]]))
+    glb = None
+    src = Path(report["runs"]["a, b"]) / "loop1" / "texture" / "obj_000001" / "obj_000001.glb"
+    if src.is_file():
+        (out / "report_models").mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, out / "report_models" / src.name)
+        glb = f"report_models/{src.name}"
+    figures = [(f, c) for f, c in (("texture_vs_truth.png", "test photos: photo | CAD colours | learned from predicted "
+                                    "poses | learned from GT poses | true texture (unlit)"),
+                                   ("recall_add_s.png", "ADD(-S) recall over the threshold, (a)-(d)"))
+               if (out / f).is_file()]
+    page = Page(title="texpose selfsup demo: the texture is the only gap",
+                summary="ADD(-S) (mean over objects): " + ", ".join(f"{methods[k]} {v:.1f} %" for k, v in
+                                                                     d["add_s"].items()) + ".",
+                tables=tables, figures=figures, glb=glb, configs=_configs(out), extra_json={"report.json": report})
     return write_report(out, page)

@@ -1,0 +1,132 @@
+"""`texpose selfsup` without a dataset (texpose.pipeline.selfsup_demo): the demo objects, the photos'
+camera, the CLI's modes, and a tiny version end to end (its stages, files and report)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from texpose.config import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_demo_objects_the_blob_unchanged_and_a_second_shape(tmp_path):
+    from texpose.data.demo_object import write_demo_object, write_demo_objects
+    from texpose.data.bop import read_models_info
+    from texpose.geometry.mesh import load_mesh
+
+    one = write_demo_object(tmp_path / "one", seed=3)
+    two = write_demo_objects(tmp_path / "two", [1, 2], seed=3)
+    # object 1 is the bake demo's, byte for byte (its CAD colours from the same generator)
+    assert one.cad_path.read_bytes() == two[1].cad_path.read_bytes()
+    assert one.gt_path.read_bytes() == two[1].gt_path.read_bytes()
+    a, b = load_mesh(two[1].gt_path), load_mesh(two[2].gt_path)
+    ext = b.vertices.max(0) - b.vertices.min(0)
+    assert len(b.vertices) > 5000 and 100 < ext.max() < 130
+    assert not np.allclose(ext, a.vertices.max(0) - a.vertices.min(0))
+    info = read_models_info(tmp_path / "two" / "models" / "models_info.json")
+    assert set(info) == {1, 2} and abs(info[2].diameter - two[2].diameter) < 1e-6
+    # the CAD colours are not the truth
+    cad = load_mesh(two[2].cad_path)
+    assert np.abs(cad.vertex_colors - b.vertex_colors).mean() > 0.04
+    with pytest.raises(ValueError, match="demo objects \\[3\\] unknown"):
+        write_demo_objects(tmp_path / "x", [3])
+
+
+def test_camera_effects_blur_and_noise():
+    from texpose.pipeline.selfsup_demo import camera_effects
+
+    img = np.zeros((64, 64, 3), np.uint8)
+    img[:, 32:] = 200
+    same = camera_effects(img, np.random.default_rng(0), (0.0, 0.0), (0.0, 0.0))
+    assert np.array_equal(same, img)
+    blurred = camera_effects(img, np.random.default_rng(0), (1.5, 1.5), (0.0, 0.0))
+    assert 0 < blurred[10, 31, 0] < 200 and blurred[10, 5, 0] == 0 and blurred[10, 60, 0] == 200
+    noisy = camera_effects(img, np.random.default_rng(0), (0.0, 0.0), (0.02, 0.02))
+    d = noisy[:, 40:].astype(float) - 200
+    assert 3.5 < d.std() < 6.5 and abs(d.mean()) < 0.5
+
+
+def test_config_checks_and_the_cli_modes(tmp_path):
+    from texpose.cli import build_parser
+    from texpose.pipeline.cli import run_selfsup_cli
+    from texpose.pipeline.selfsup_demo import SelfSupDemoConfig, validate_stages
+
+    assert SelfSupDemoConfig().obj_ids == [1] and SelfSupDemoConfig(objects=2).obj_ids == [1, 2]
+    with pytest.raises(ConfigError, match="objects: 1 or 2"):
+        SelfSupDemoConfig(objects=3)
+    with pytest.raises(ConfigError, match="blur_px"):
+        SelfSupDemoConfig(blur_px=(1.0, 0.5))
+    cfg = SelfSupDemoConfig()
+    validate_stages(cfg)
+    with pytest.raises(ConfigError, match="render.occluders"):
+        validate_stages(replace(cfg, render=replace(cfg.render, occluders=(3, 1))))
+    parse = build_parser().parse_args
+    for argv, msg in ((["selfsup", "--obj-ids", "1"], "--obj-ids: options of a dataset run"),
+                      (["selfsup", "--scheme", "pseudo"], "the demo runs \\(a\\)-\\(d\\) itself"),
+                      (["selfsup", "--dataset", "d", "--scene-id", "2"], "--dataset needs --obj-ids"),
+                      (["selfsup", "--dataset", "d", "--scene-id", "2", "--obj-ids", "1", "--train-images", "1",
+                        "--test-images", "2", "--out", "o", "--objects", "2"], "--objects is the demo's")):
+        with pytest.raises(ConfigError, match=msg):
+            run_selfsup_cli(parse(argv))
+    p = subprocess.run([sys.executable, "-m", "texpose.cli", "selfsup", "--set", "objects=3"], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode != 0 and "objects" in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+# tiny sizes: every stage once, in a few minutes on one core
+TINY = {"n_train": 4, "n_test": 3, "samples": 2, "distractors": [1, 2], "threads": 1, "progress": False,
+        "pose": {"num_synth": 120, "iterations": 40, "batch_size": 16, "augment": {"clutter_images": 4,
+                                                                                  "clutter_size": 32}},
+        "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
+        "render": {"frames": 4, "crop": {"size": 64}, "samples": 2}, "finetune": {"iterations": 20}}
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_selfsup_demo_tiny_end_to_end(tmp_path):
+    from texpose.config import from_dict
+    from texpose.data.bop import BopDataset
+    from texpose.pipeline.selfsup_demo import SelfSupDemoConfig, run_selfsup_demo
+
+    cfg = from_dict(SelfSupDemoConfig, {**TINY, "out": str(tmp_path / "demo")})
+    rep = run_selfsup_demo(cfg)
+    out = Path(cfg.out)
+    # the photos: one BOP scene, the CAD colours in models/, the truth beside them; GT for evaluation
+    ds = BopDataset(out / "data")
+    scene = ds.scene(0, "test")
+    assert scene.image_ids == list(range(7)) and rep["photos"]["train_images"] == {"1": [0, 1, 2, 3]}
+    assert (out / "data" / "models_true" / "obj_000001.ply").is_file()
+    assert (out / "data" / "models" / "obj_000001.ply").read_bytes() != \
+        (out / "data" / "models_true" / "obj_000001.ply").read_bytes()
+    # (a)-(d), each evaluated on the test photos, with the per-object metrics beside the means
+    d = rep["demo"]
+    assert set(d["add_s"]) == {"a", "b", "c", "d"} and all(0 <= v <= 100 for v in d["add_s"].values())
+    assert set(d["texture_psnr_vs_true"]) == {"cad", "learned_predicted_poses", "learned_gt_poses"}
+    assert all(np.isfinite(v) and v > 5 for v in d["texture_psnr_vs_true"].values()), d
+    for k in "abcd":
+        m = rep["metrics"][k]["per_object"]["1"]
+        assert set(m) == {"add_s_recall", "proj2d_recall", "cm5deg5_recall", "median_re_deg", "median_depth_error"}
+    for sub in ("texpose/eval/syn", "texpose/eval/selfsup", "pseudo/eval/selfsup", "true_texture/eval/selfsup",
+                "true_texture/loop1/render/obj_000001", "true_texture/loop1/finetune",
+                "gt_poses/loop1/texture/obj_000001"):
+        assert (out / sub / ".done.json").is_file(), sub
+    # one pretraining for every method
+    assert len(list((out / "models").glob("pose_model-*"))) == 1
+    # (c) rendered the true texture, (b) its learned atlas
+    job_c = json.loads((out / "true_texture/loop1/render/obj_000001/bop/job.json").read_text())
+    assert job_c["objects"][0]["path"].endswith("models_true/obj_000001.ply")
+    for f in ("report.json", "report.html", "texture_vs_truth.png", "recall_add_s.png", "run_info_selfsup_demo.json"):
+        assert (out / f).is_file(), f
+    doc = (out / "report.html").read_text()
+    assert "texture against the truth" in doc and "(c) upper bound (true texture)" in doc
+    # a rerun resumes: nothing is rendered or trained again, the same numbers
+    again = run_selfsup_demo(cfg)
+    assert again["demo"] == rep["demo"] and again["seconds"]["this_call"] < 0.5 * rep["seconds"]["this_call"]
+    assert again["seconds"]["b_texpose"] == rep["seconds"]["b_texpose"]  # the time of the call that did the work
