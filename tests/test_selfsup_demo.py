@@ -130,3 +130,41 @@ def test_selfsup_demo_tiny_end_to_end(tmp_path):
     again = run_selfsup_demo(cfg)
     assert again["demo"] == rep["demo"] and again["seconds"]["this_call"] < 0.5 * rep["seconds"]["this_call"]
     assert again["seconds"]["b_texpose"] == rep["seconds"]["b_texpose"]  # the time of the call that did the work
+
+
+def test_texture_scores_rank_the_truth_above_the_cad_and_write_the_figure(tmp_path):
+    """The texture score of the demo: a 'learned' model that is the truth itself scores far above the CAD
+    colours, one that is the CAD scores as the CAD; the figure has a row per test photo shown."""
+    import shutil
+
+    from texpose.data.bop import GTPose, SceneCamera, write_scene_camera, write_scene_gt
+    from texpose.data.demo_object import write_demo_objects
+    from texpose.data.io import write_image, write_json
+    from texpose.geometry.rotations import random_rotations
+    from texpose.pipeline.selfsup_demo import DemoData, texture_scores
+
+    o = write_demo_objects(tmp_path / "objects", [1], subdivisions=4)[1]
+    root = tmp_path / "data"
+    (root / "models").mkdir(parents=True)
+    shutil.copy2(o.cad_path, root / "models" / "obj_000001.ply")
+    write_json(root / "camera.json", {"width": 160, "height": 120, "fx": 150.0, "fy": 150.0, "cx": 79.5, "cy": 59.5})
+    sd = root / "test" / "000000"
+    K = np.array([[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]])
+    gts = {}
+    for im, R in enumerate(random_rotations(np.random.default_rng(0), 3)):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, [0.0, 0.0, 300.0]
+        gts[im] = [GTPose(1, T)]
+        write_image(sd / "rgb" / f"{im:06d}.png", np.full((120, 160, 3), 90, np.uint8))
+    write_scene_gt(sd / "scene_gt.json", gts)
+    write_scene_camera(sd / "scene_camera.json", {im: SceneCamera(K) for im in gts})
+    data = DemoData(root, {1: o.gt_path}, {1: []}, {1: [0, 1, 2]})
+    res = texture_scores(data, {"as_truth": {1: str(o.gt_path)}, "as_cad": {1: str(o.cad_path)}}, tmp_path, 2)
+    r = res["per_object"]["1"]
+    assert r["as_truth"] > 60 and abs(r["as_cad"] - r["cad"]) < 1e-9 and r["cad"] < 25, r
+    assert r["cad_wb"] >= r["cad"] - 1e-9 and res["mean"]["as_truth"] == r["as_truth"]
+    assert res["columns"] == ["photo", "cad", "as_truth", "as_cad", "true"]
+    from texpose.data.io import read_rgb
+
+    fig = read_rgb(tmp_path / "texture_vs_truth.png")
+    assert fig.shape[0] > 2 * 160 and fig.shape[1] > 5 * 160  # 2 rows of 5 crops of 160 px
