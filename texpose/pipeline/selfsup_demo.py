@@ -254,10 +254,7 @@ def upper_bound(lc: SelfSupConfig, data: DemoData, out: Path) -> dict:
     lab = S.labels(run_b, 1, pre, bx)
     renders = {}
     for oid in lc.obj_ids:
-        tex = S.texture(run_b, 1, oid, lab)
-        poses = lab.result["per_object"][str(oid)]["poses"]
-        if lc.render.poses == "refined" and tex.result.get("poses_refined"):
-            poses = tex.result["poses_refined"]
+        poses = S.matched_poses(run_b.cfg, oid, S.texture(run_b, 1, oid, lab), lab)
         name, true = f"loop1/render/obj_{oid:06d}", str(data.true_models[oid])
         job = replace(S.render_job(run_c.cfg, run_c.ds, oid, true, poses, 1, run_c.dir(name)),
                       objects=[ObjectSpec(true, oid, MaterialSpec(kind="vertex", roughness=PHOTO_ROUGHNESS))])

@@ -395,13 +395,18 @@ def render(cfg: SelfSupConfig, job) -> dict:
     return {"bop": str(out), "split": job.split, "chunks": [str(c) for c in chunks], "frames": job.num_frames}
 
 
+def matched_poses(cfg: SelfSupConfig, oid: int, tex: Done, lab: Done) -> str:
+    """The poses stage (4) renders at: the labels', or the texture stage's refined ones (the matched
+    distribution) with render.poses 'refined' when it refined them."""
+    if cfg.render.poses == "refined" and tex.result.get("poses_refined"):
+        return tex.result["poses_refined"]
+    return lab.result["per_object"][str(oid)]["poses"]
+
+
 def textured_renders(run: Run, loop: int, oid: int, tex: Done, lab: Done) -> Done:
     """(4) N' Blender views of the baked model, poses matched to the labels (exact labels)."""
     cfg, name = run.cfg, f"loop{loop}/render/obj_{oid:06d}"
-    poses = lab.result["per_object"][str(oid)]["poses"]
-    if cfg.render.poses == "refined" and tex.result.get("poses_refined"):
-        poses = tex.result["poses_refined"]  # the texture stage's refined poses: the matched distribution
-    job = render_job(cfg, run.ds, oid, tex.result["model"], poses, loop, run.dir(name))
+    job = render_job(cfg, run.ds, oid, tex.result["model"], matched_poses(cfg, oid, tex, lab), loop, run.dir(name))
     key = {**run.base, "job": config_key(job), "texture": tex.hash, "labels": lab.hash}
     return run.stage(name, key, lambda d: render(cfg, job))
 
