@@ -6,6 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # the HTML reports' 3D viewer: Google's model-viewer (Apache-2.0, three.js inside), one file from npm
 VIEWER := texpose/report/vendor/model-viewer.min.js
+# `make test`: a pytest worker per core, at most 4 (each holds torch and Blender's libraries in memory)
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); echo $$(( n < 4 ? n : 4 )))
 
 .PHONY: demo demo-selfsup test test-fast bench clean-venv
 
@@ -30,16 +32,17 @@ $(VIEWER):
 demo: $(STAMP) $(VIEWER)
 	$(BIN)/python scripts/bake_texture.py
 
-# the self-supervision loop's own demo: photos whose only gap to the renders is the texture (~30 min)
+# the self-supervision loop's own demo: photos whose only gap to the renders is the texture (34 min on 2 cores)
 demo-selfsup: $(STAMP) $(VIEWER)
 	$(BIN)/texpose selfsup
 
+# a worker per core (pytest-xdist); a file's tests stay in one worker, so its module fixtures are made once
 test: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q --durations=25 tests
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 tests
 
 # unit tests: no Blender renders, no end-to-end runs (a few minutes)
 test-fast: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q -m "not slow and not blender" tests
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not blender" tests
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

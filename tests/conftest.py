@@ -11,8 +11,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 LMO = (REPO / ".." / "shared" / "data" / "lmo").resolve()
 
-# 2 cores: tests must not oversubscribe them
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# tests must not oversubscribe the cores: `make test` runs them in pytest-xdist workers (one per core, each
+# single-threaded: most tests are small, so two of them at once use two cores better than one with two threads)
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 2) // _workers)))
 
 
 @pytest.fixture(scope="session")

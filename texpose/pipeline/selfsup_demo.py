@@ -69,18 +69,23 @@ def _demo_texture() -> LearnConfig:
 
 @dataclass
 class SelfSupDemoConfig:
-    """The demo's sizes: one object in about 30 minutes on 2 CPU cores."""
+    """The demo's sizes: one object in 34 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
 
     out: str = "runs/selfsup_demo"
     seed: int = 0
     objects: int = 1                          # 1: the blob; 2: and the bent capsule
     n_train: int = 60                         # unlabelled training photos per object
     n_test: int = 60                          # test photos per object (their GT feeds the evaluation only)
-    samples: int = 16                         # Cycles samples of the photos, denoised as in the bake demo
-    denoise: str = "cycles"
+    samples: int = 16                         # Cycles samples of the photos
+    # one persistent OIDN filter per worker (texpose.render.blender.oidn): Cycles' own ("cycles") sets one up
+    # per frame and took 10 s per 640 x 480 photo here, which alone would spend two thirds of the budget
+    denoise: str = "oidn"
+    denoise_quality: str = "balanced"
     occluders: tuple[int, int] = (0, 2)       # primitives in front of the object per photo
     distractors: tuple[int, int] = (2, 5)     # object-sized primitives beside and behind it
-    blur_px: tuple[float, float] = (0.0, 1.0)   # Gaussian camera blur (sigma, px) per photo
+    # Gaussian camera blur (sigma, px) per photo: at least a lens's prefilter, as the renders' colour is
+    # point-sampled at the pixel centres (exact labels) and would otherwise alias where no photo does
+    blur_px: tuple[float, float] = (0.5, 1.0)
     noise: tuple[float, float] = (0.0, 0.02)    # Gaussian sensor noise (sigma, of full scale) per photo
     render_device: str = "cpu"                # Cycles of every render (cuda / optix on a GPU)
     device: str = "cpu"                       # torch
@@ -146,8 +151,8 @@ def photo_job(cfg: SelfSupDemoConfig, oid: int, true_model: Path, out: Path):
                    crop=CropSpec(enabled=False),
                    recipe=RecipeSpec(name="hdri", params={"occluders": list(cfg.occluders),
                                                           "distractors": list(cfg.distractors)}),
-                   render=RenderSettings(samples=cfg.samples, denoise=cfg.denoise, device=cfg.render_device,
-                                         coords=False))
+                   render=RenderSettings(samples=cfg.samples, denoise=cfg.denoise, denoise_quality=cfg.denoise_quality,
+                                         device=cfg.render_device, coords=False))
 
 
 def camera_effects(rgb: np.ndarray, rng: np.random.Generator, blur_px: tuple[float, float],
@@ -172,9 +177,9 @@ def make_demo_data(cfg: SelfSupDemoConfig, out: Path) -> DemoData:
     from ..data.io import atomic_path, read_mask, read_rgb
     from ..render.runner import run_job
 
-    key = key_hash({k: to_jsonable(getattr(cfg, k)) for k in ("seed", "objects", "n_train", "n_test", "samples",
-                                                              "denoise", "occluders", "distractors", "blur_px",
-                                                              "noise")} | {"depth_mm": list(cfg.pose.depth_mm)})
+    names = ("seed", "objects", "n_train", "n_test", "samples", "denoise", "denoise_quality", "occluders",
+             "distractors", "blur_px", "noise")
+    key = key_hash({k: to_jsonable(getattr(cfg, k)) for k in names} | {"depth_mm": list(cfg.pose.depth_mm)})
     root, per = out / "data", cfg.n_train + cfg.n_test
     ids = {oid: list(range(k * per, (k + 1) * per)) for k, oid in enumerate(cfg.obj_ids)}
     data = DemoData(root, {o: root / "models_true" / f"obj_{o:06d}.ply" for o in cfg.obj_ids},
