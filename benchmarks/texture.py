@@ -49,7 +49,7 @@ from texpose.data.io import write_image, write_json  # noqa: E402
 from texpose.geometry.camera import crop_from_bbox  # noqa: E402
 from texpose.geometry.mesh import Mesh, load_mesh  # noqa: E402
 from texpose.geometry.raycast import MeshRaycaster  # noqa: E402
-from texpose.geometry.rotations import perturb_pose, rotation_error_deg  # noqa: E402
+from texpose.geometry.rotations import perturb_pose, project_to_so3, rotation_error_deg  # noqa: E402
 from texpose.texture.data import TextureDataset  # noqa: E402
 from texpose.texture.field import FieldConfig  # noqa: E402
 from texpose.texture.renders import image_grid, render_view  # noqa: E402
@@ -332,7 +332,11 @@ def main(argv=None) -> int:
                 T_gt = [inputs["gt"][v.im_id][0] for v in dset.views]
 
                 def errs(Ts):
-                    re = [float(rotation_error_deg(a[None, :3, :3], b[None, :3, :3])[0]) for a, b in zip(Ts, T_gt)]
+                    # both rotations projected onto SO(3) first: LM-O's GT rotations are up to 1 % off
+                    # orthonormal (the can's median 0.17 %), which makes trace(R R_gt^T) exceed 3 and the
+                    # clipped arccos read errors of a few degrees as 0
+                    so3 = [(project_to_so3(a[:3, :3])[None], project_to_so3(b[:3, :3])[None]) for a, b in zip(Ts, T_gt)]
+                    re = [float(rotation_error_deg(a, b)[0]) for a, b in so3]
                     return float(np.median(re)), float(np.median([np.linalg.norm(a[:3, 3] - b[:3, 3])
                                                                  for a, b in zip(Ts, T_gt)]))
                 r["pose_error_before"], r["pose_error_after"] = errs(T_in), errs(T_ref)
