@@ -8,6 +8,8 @@ STAMP := $(VENV)/.installed
 VIEWER := texpose/report/vendor/model-viewer.min.js
 # `make test`: a pytest worker per core, at most 4 (each holds torch and Blender's libraries in memory)
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); echo $$(( n < 4 ? n : 4 )))
+# a file's tests stay in one worker, so its module fixtures are made once
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 .PHONY: demo demo-selfsup test test-fast bench clean-venv
 
@@ -36,13 +38,12 @@ demo: $(STAMP) $(VIEWER)
 demo-selfsup: $(STAMP) $(VIEWER)
 	$(BIN)/texpose selfsup
 
-# a worker per core (pytest-xdist); a file's tests stay in one worker, so its module fixtures are made once
 test: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25 tests
+	$(PYTEST) --durations=25 tests
 
 # unit tests: no Blender renders, no end-to-end runs (a few minutes)
 test-fast: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not blender" tests
+	$(PYTEST) -m "not slow and not blender" tests
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

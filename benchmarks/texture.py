@@ -335,10 +335,9 @@ def main(argv=None) -> int:
                     # both rotations projected onto SO(3) first: LM-O's GT rotations are up to 1 % off
                     # orthonormal (the can's median 0.17 %), which makes trace(R R_gt^T) exceed 3 and the
                     # clipped arccos read errors of a few degrees as 0
-                    so3 = [(project_to_so3(a[:3, :3])[None], project_to_so3(b[:3, :3])[None]) for a, b in zip(Ts, T_gt)]
-                    re = [float(rotation_error_deg(a, b)[0]) for a, b in so3]
-                    return float(np.median(re)), float(np.median([np.linalg.norm(a[:3, 3] - b[:3, 3])
-                                                                 for a, b in zip(Ts, T_gt)]))
+                    Ts, Tg = np.stack(Ts), np.stack(T_gt)
+                    re = rotation_error_deg(project_to_so3(Ts[:, :3, :3]), project_to_so3(Tg[:, :3, :3]))
+                    return float(np.median(re)), float(np.median(np.linalg.norm(Ts[:, :3, 3] - Tg[:, :3, 3], axis=1)))
                 r["pose_error_before"], r["pose_error_after"] = errs(T_in), errs(T_ref)
                 rep = tr.refinement_report()
                 r["dropped_im_ids"], r["kept_initial_im_ids"] = rep["dropped_im_ids"], rep["kept_initial_im_ids"]
