@@ -210,8 +210,11 @@ def main(argv=None) -> int:
     ap.add_argument("--label", default=None)
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_pose_heldout"))
     ap.add_argument("--dataset", default=None, help="the BOP dataset of the models and photos (LM-O)")
+    ap.add_argument("--scene-id", type=int, default=2, help="the photos' scene in --dataset (test split)")
     args = ap.parse_args(argv)
-    LMO = Path(args.dataset).resolve() if args.dataset else LMO
+    if args.dataset and Path(args.dataset).resolve() != LMO:
+        LMO = Path(args.dataset).resolve()
+        NAMES.clear()  # LM-O's object names do not name another dataset's objects
 
     from texpose.config import from_dict, merge, parse_overrides
     from texpose.data.bop import BopDataset
@@ -241,7 +244,7 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - t0
     hist = json.loads((run / "history.json").read_text())
     held = evaluate_on(ck, BopDataset(held_root), 0, "train_pbr", obj_ids, run / "pred_heldout")
-    photos = evaluate_on(ck, BopDataset(LMO), 2, "test", obj_ids, run / "pred_lmo")
+    photos = evaluate_on(ck, BopDataset(LMO), args.scene_id, "test", obj_ids, run / "pred_lmo")
     summary = {"label": label, "config": to_jsonable(cfg), "threads": threads, "heldout_root": str(held_root),
                "train_s": float(hist[-1]["elapsed_s"]), "wall_s_this_call": wall,
                "crops_per_s": float(np.median([h["crops_per_s"] for h in hist])), "heldout": held, "lmo": photos}
@@ -250,7 +253,7 @@ def main(argv=None) -> int:
         print(markdown(held[name]["per_object"], f"{label}, {name}: held-out Blender renders "
                                                   f"({args.heldout_frames} frames)"))
         print()
-        print(markdown(photos[name]["per_object"], f"{label}, {name}: LM-O scene 2 photos"))
+        print(markdown(photos[name]["per_object"], f"{label}, {name}: photos of scene {args.scene_id}"))
         print(f"prediction {held[name]['predict_s'] / max(held[name]['n_estimates'], 1) * 1000:.0f} ms per "
               f"held-out crop\n")
     print(f"training {summary['train_s'] / 60:.1f} min, {summary['crops_per_s']:.0f} crops/s (median)")

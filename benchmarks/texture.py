@@ -18,13 +18,16 @@ evaluation (it reads test data: a bound, not a method). Optional ablation (E_adv
     python benchmarks/texture.py --objects 9 --iters 400 --pretrain-iters 400 --ablation
     python benchmarks/texture.py --objects 9,5,12 --masks photo       # masks that do not move with the pose
     python benchmarks/texture.py --objects 9 --masks predicted --pose-checkpoint CK
+    python benchmarks/texture.py --objects 9 --masks predicted --poses predicted --pose-checkpoint CK  # the loop's
 
 ``--masks``: the training views' visible masks. pose (the default): z-buffered at the noisy poses, so they
 follow a refined pose (an occluder's pixels inside the moved silhouette then pull it); photo: z-buffered at
 the GT poses, the stand-in for an estimator's visible masks (labelled so in the output: they read GT); the
 refinement's silhouette term and guard act on those; predicted: the visible masks that ``predict`` of a pose
 checkpoint gives on the training photos (jittered GT boxes, seed 0), where it found the object (other views
-fall back to photo masks, counted in the output).
+fall back to photo masks, counted in the output). ``--poses predicted``: the training views start from that
+checkpoint's poses instead of the perturbed GT (photos without a prediction are left out), so that with
+``--masks predicted`` the runs learn from what the loop's texture stage gets.
 
 GT poses are read here (evaluation code) and never by texpose.texture training code.
 """
@@ -127,16 +130,24 @@ def bake_and_check(tr: TextureTrainer, mesh: Mesh, obj: int, out: Path, evaluate
     return r
 
 
-def predicted_masks(checkpoint: str, ds: BopDataset, obj: int, im_ids: list[int], out: Path) -> dict[int, np.ndarray]:
-    """{im_id: (H, W) bool} the visible mask ``predict`` gives for the object where it found a pose (the
-    jittered GT boxes of every benchmark, seed 0; the best-scoring one per image)."""
+def predictions(checkpoint: str, ds: BopDataset, obj: int, im_ids: list[int],
+                out: Path) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
+    """({im_id: (H, W) bool visible mask}, {im_id: (4, 4) T_m2c}) that ``predict`` gives for the object
+    where it found a pose (the jittered GT boxes of every benchmark, seed 0; the best-scoring one per image):
+    what the loop's texture stage learns from."""
     from texpose.data.io import read_mask
+    from texpose.data.results import read_results
     from texpose.pose.predict import predict_dataset, read_mask_index
 
-    predict_dataset(checkpoint, ds, [2], out, obj_ids=[obj], im_ids=im_ids, progress=False, mode="auto")
+    csv = predict_dataset(checkpoint, ds, [2], out, obj_ids=[obj], im_ids=im_ids, progress=False, mode="auto")
     found = sorted(Path(out).rglob("mask_visib_index.json"))
     index = read_mask_index(found[0]) if found else {}
-    return {im: read_mask(paths[0]).astype(bool) for (im, o), paths in index.items() if o == obj and paths}
+    masks = {im: read_mask(paths[0]).astype(bool) for (im, o), paths in index.items() if o == obj and paths}
+    poses: dict[int, tuple[float, np.ndarray]] = {}
+    for e in read_results(csv):
+        if e.obj_id == obj and (e.im_id not in poses or e.score > poses[e.im_id][0]):
+            poses[e.im_id] = (e.score, e.T_m2c)
+    return masks, {im: T for im, (_, T) in poses.items()}
 
 
 def main(argv=None) -> int:
@@ -175,10 +186,14 @@ def main(argv=None) -> int:
     ap.add_argument("--masks", choices=("pose", "photo", "predicted"), default="pose",
                     help="the training masks: z-buffered at the noisy poses (pose), at GT (photo, the stand-in for "
                          "an estimator's), or predicted by --pose-checkpoint")
-    ap.add_argument("--pose-checkpoint", default=None, help="the pose model of --masks predicted")
+    ap.add_argument("--poses", choices=("noisy", "predicted"), default="noisy",
+                    help="the training views' initial poses: GT perturbed by 5 deg / 5 mm / 2 %% (noisy), or "
+                         "predicted by --pose-checkpoint (the loop's texture stage; photos without a prediction "
+                         "are left out)")
+    ap.add_argument("--pose-checkpoint", default=None, help="the pose model of --masks / --poses predicted")
     args = ap.parse_args(argv)
-    if args.masks == "predicted" and not args.pose_checkpoint:
-        ap.error("--masks predicted needs --pose-checkpoint")
+    if "predicted" in (args.masks, args.poses) and not args.pose_checkpoint:
+        ap.error("--masks predicted and --poses predicted need --pose-checkpoint")
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     out = Path(args.out)
@@ -195,12 +210,21 @@ def main(argv=None) -> int:
         train_ids, test_ids = ids[0::2], ids[1::2]
         # ---- training inputs: noisy poses and z-buffered masks at those poses
         inputs = {"noisy": {}, "gt": {}}
+        predicted, pred_poses, n_predicted = {}, {}, 0
+        if "predicted" in (args.masks, args.poses):
+            predicted, pred_poses = predictions(args.pose_checkpoint, ds, obj, train_ids, out / f"obj{obj}" / "predict")
+            if args.poses == "predicted":
+                train_ids = [im for im in train_ids if im in pred_poses]
+            print(f"obj {obj}: predicted poses on {len(pred_poses)}, masks on {len(predicted)} training photos",
+                  flush=True)
         for im in train_ids:
             gts = scene.gt[im]
             K = scene.camera(im).cam_K
             T_gt = [g.T_m2c for g in gts]
             T_no = [perturb_pose(T, rng, 5.0, 5.0, 0.02) for T in T_gt]
             k = [g.obj_id for g in gts].index(obj)
+            if args.poses == "predicted":  # the "noisy" runs start from the estimator's pose
+                T_no[k] = pred_poses[im]
             for key, Ts in (("noisy", T_no), ("gt", T_gt)):
                 m = compute_image_masks(casters, [g.obj_id for g in gts], Ts, K, H, W)[k].mask_visib
                 inputs[key][im] = (Ts[k], m)
@@ -208,9 +232,7 @@ def main(argv=None) -> int:
         # the masks the runs at noisy poses train with
         mask_src = {"pose": "noisy"}.get(args.masks, "gt")
         train_masks = {im: inputs[mask_src][im][1] for im in train_ids}
-        n_predicted = 0
         if args.masks == "predicted":
-            predicted = predicted_masks(args.pose_checkpoint, ds, obj, train_ids, out / f"obj{obj}" / "predict")
             n_predicted = len(set(predicted) & set(train_ids))
             train_masks.update({im: m for im, m in predicted.items() if im in train_masks})
             print(f"obj {obj}: predicted masks on {n_predicted}/{len(train_ids)} training photos", flush=True)
@@ -248,7 +270,7 @@ def main(argv=None) -> int:
             c = MeshRaycaster(m)
             return lambda t: c.render(t["T"], t["crop"].K(t["K"]), args.crop, args.crop).color
 
-        res_obj: dict = {"n_train": len(train_ids), "n_test": len(tests), "masks": args.masks,
+        res_obj: dict = {"n_train": len(train_ids), "n_test": len(tests), "masks": args.masks, "poses": args.poses,
                          **({"n_predicted_masks": n_predicted} if args.masks == "predicted" else {})}
         res_obj["cad_colours"] = evaluate(cad_render(mesh))
         # mean colour of the training images' masked pixels (noisy masks)

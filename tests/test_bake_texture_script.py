@@ -46,8 +46,8 @@ def test_demo_pipeline_tiny(tmp_path):
     # the training poses against their truth, before and after refinement, in report.json and on the page
     pe = rep["pose_errors"]
     assert rep["pose_refinement"] and set(pe["initial"]["per_view"]) == {str(i) for i in range(6)}
-    # CAD silhouettes at the noisy poses by default: the guard has nothing to compare with, no view kept back
-    assert rep["masks"] == "CAD silhouettes at the noisy poses" and pe["kept_initial_im_ids"] == []
+    # the photos' visible masks by default: the guard compares each view's silhouette with its mask
+    assert rep["masks"].startswith("the photos' visible masks") and set(pe["kept_initial_im_ids"]) <= set(range(6))
     kept = 6 - len(pe["dropped_im_ids"])
     assert kept > 0 and len(pe["refined_kept"]["per_view"]) == kept == len(pe["initial_kept"]["per_view"])
     # the noise is 5 deg / 5 mm lateral / 2 % depth: the initial errors are of that size
@@ -163,7 +163,7 @@ def test_demo_masks_are_checked_and_photo_masks_are_blenders_visible_masks(tmp_p
     with pytest.raises(ConfigError, match="demo masks must be one of"):
         DemoConfig(masks="photos")
     scene = SimpleNamespace(path=tmp_path / "photos" / "test" / "000000", scene_id=0)
-    pose = bake_inputs(DemoConfig(), tmp_path / "photos", scene, [0, 1], tmp_path)
-    photo = bake_inputs(DemoConfig(masks="photo"), tmp_path / "photos", scene, [0, 1], tmp_path)
+    pose = bake_inputs(DemoConfig(masks="pose"), tmp_path / "photos", scene, [0, 1], tmp_path)
+    photo = bake_inputs(DemoConfig(), tmp_path / "photos", scene, [0, 1], tmp_path)
     assert pose.masks is None and photo.masks == str(scene.path / "mask_visib")  # the render's mask_visib/
     assert photo.poses == pose.poses == str(tmp_path / "initial_poses.json") and photo.images == [0, 1]

@@ -6,9 +6,9 @@ Offline and self-contained:
 2. render "real" photos of the *true* object with Blender (Cycles, HDRI light and
    background, random views);
 3. perturb their poses like a pose estimator would (5 deg, 5 mm lateral, 2 % depth);
-4. learn the texture from the photos at the noisy poses, refining each view's pose as it goes
-   (views that move too far are dropped, views whose refined silhouette fits their mask worse keep
-   their initial pose), bake and export it
+4. learn the texture from the photos at the noisy poses and the photos' visible masks, refining
+   each view's pose as it goes (views that move too far are dropped, views whose refined silhouette
+   fits their mask worse keep their initial pose), bake and export it
    (:func:`texpose.pipeline.learn_bake.run_learn_bake`);
 5. score it on held-out photos at their true poses: the baked atlas against the true
    texture and against the photos, next to the CAD colours; the training poses against their
@@ -75,10 +75,12 @@ class DemoConfig:
     lateral_mm: float = 5.0
     depth_frac: float = 0.02
     render_device: str = "cpu"
-    # the training masks: "pose", the CAD silhouettes at the noisy poses (they move with the refined poses);
-    # "photo", the photos' visible masks as Blender wrote them, the stand-in for a pose estimator's predicted
-    # masks (they stay with the photo, so the refinement's silhouette term and guard anchor each view to it)
-    masks: str = "pose"
+    # the training masks: "photo", the photos' visible masks as Blender wrote them (exact: what an accurate
+    # segmenter gives; they stay with the photo, so the refinement's silhouette term and guard anchor each
+    # view to it); "pose", the CAD silhouettes at the noisy poses (they move with the refined poses).
+    # Seed 0 (docs/experiments.md, 2026-12-23): photo 3.17 deg / 8.43 mm -> 1.22 / 2.66 mm on all 24 views,
+    # white-balanced 18.97 dB; pose -> 2.12 deg / 5.07 mm on 20 kept views, 17.05 dB
+    masks: str = "photo"
     learn: LearnBakeConfig = field(default_factory=_demo_learn_bake)  # its seed is this config's seed
 
 
@@ -209,8 +211,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         "side_by_side": "side_by_side.png: photo | ground truth | CAD | learned (baked), held-out views",
         "n_train": len(train), "n_test": len(test),
         "pose_noise": {"rot_deg": cfg.rot_deg, "lateral_mm": cfg.lateral_mm, "depth_frac": cfg.depth_frac},
-        "masks": ("the photos' visible masks (Blender's mask_visib: the stand-in for an estimator's predicted "
-                  "masks)" if cfg.masks == "photo" else "CAD silhouettes at the noisy poses"),
+        "masks": ("the photos' visible masks (Blender's mask_visib, exact: what an accurate segmenter gives)"
+                  if cfg.masks == "photo" else "CAD silhouettes at the noisy poses"),
         "pose_refinement": bool(ref.get("enabled")), "pose_errors": poses,
         "seconds": {"render_photos": t_render, **res.report["seconds"],
                     "learn_and_bake": res.report["total_seconds"], "score": time.perf_counter() - t_score,

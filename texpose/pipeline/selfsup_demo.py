@@ -54,8 +54,11 @@ PHOTO_ROUGHNESS = (0.4, 0.8)
 
 def _demo_pose() -> PoseTrainConfig:
     """The pose recipe (texpose.pose.config.pose_recipe: clutter backgrounds, glossy crops, the amodal
-    mask) at the demo's budget: 2000 iterations of 32 (about 8-12 min on 2 cores)."""
-    return replace(pose_recipe("cpu"), iterations=2000)
+    mask) at the demo's budget: 4000 iterations of 32 (about 17 min on 2 cores). Its learning curve on
+    held-out ray-cast crops of the CAD colours (benchmarks/pose_heldout.py on the demo's data, 4000
+    iterations): 96.2 / 16.9 / 9.0 / 6.9 deg median rotation error at 1000 / 2000 / 3000 / 4000; at 2000
+    iterations (a) was 37.3 deg off on the test photos, at 4000 13.5 deg (seed 0, docs/experiments.md)."""
+    return replace(pose_recipe("cpu"), iterations=4000)
 
 
 def _demo_render() -> RenderStageConfig:
@@ -69,7 +72,7 @@ def _demo_texture() -> LearnConfig:
 
 @dataclass
 class SelfSupDemoConfig:
-    """The demo's sizes: one object in 34 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
+    """The demo's sizes: one object in about 40 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
 
     out: str = "runs/selfsup_demo"
     seed: int = 0

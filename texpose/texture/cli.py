@@ -58,8 +58,10 @@ def add_texture_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup,
                    help="colour of a ray that hits the CAD: the static head at the hit point (default; the "
                         "atlas then holds exactly what the field renders) or NeRF compositing of every sample")
     p.add_argument("--refine-poses", action=argparse.BooleanOptionalAction, default=None,
-                   help="refine every training view's pose while the texture is learned (default: off, see "
-                        "docs/experiments.md); writes poses_refined.json and the corrections into the report")
+                   help="refine every training view's pose while the texture is learned; writes "
+                        "poses_refined.json and the corrections into the report. Default off: it helps with accurate "
+                        "--masks of the photo (LM-O, GT visible masks: +0.4-0.9 dB), not with CAD silhouettes or "
+                        "an estimator's predicted masks (docs/experiments.md)")
     p.add_argument("--masks-from-poses", action="store_true",
                    help="the given --masks were derived from the initial poses (e.g. z-buffers): re-derive "
                         "them at the refined poses (masks default to the CAD silhouette, which always follows)")
@@ -142,6 +144,7 @@ def run_learn_texture(args: argparse.Namespace) -> int:
         pre = pretrain_geometry(ds.mesh, cfg.pretrain, out, resume=not args.no_resume)
     tr = TextureTrainer(pre, ds, cfg.train, out)
     tr.train(resume=not args.no_resume)
+    log.info("pose refinement: %s", tr.refine_setting())
     if tr.refiner is not None:
         from .refined import write_refined_poses
 

@@ -91,8 +91,11 @@ class PretrainConfig:
 class RefineConfig:
     """Per-view pose refinement while the texture is learned (:mod:`texpose.texture.poses`)."""
 
-    # off by default: on LM-O's can (67 photos, 5 deg / 5 mm / 2 % noise) it raised the held-out PSNR by
-    # 0.15 dB but moved the training rotations from 1.2 to 6.4 deg median error (docs/experiments.md)
+    # off by default on real data (LM-O, 63-67 photos per object, held-out PSNR; docs/experiments.md): with
+    # masks made from the poses nothing anchors a view to its photo (duck -1.2 dB, rotations 3.0 -> 8.8 deg);
+    # with accurate masks of the photo (GT visible masks) +0.42 / +0.36 / +0.88 dB on can / duck / holepuncher
+    # at 5 deg / 5 mm / 2 % noise; with the estimator's predicted masks +0.03 dB while the duck's rotations
+    # went from 3.7 to 6.6 deg, and +0.02 dB from its own poses (23 deg off): the loop does not refine
     enabled: bool = False
     lr_rot: float = 5e-3          # Adam, rad
     lr_trans: float = 2e-3        # Adam, in units of the view's depth (1e-3 at 800 mm: 0.8 mm)
