@@ -78,7 +78,7 @@ class DemoConfig:
     # the training masks: "photo", the photos' visible masks as Blender wrote them (exact: what an accurate
     # segmenter gives; they stay with the photo, so the refinement's silhouette term and guard anchor each
     # view to it); "pose", the CAD silhouettes at the noisy poses (they move with the refined poses).
-    # Seed 0 (docs/experiments.md, 2026-12-23): photo 3.17 deg / 8.43 mm -> 1.22 / 2.66 mm on all 24 views,
+    # Seed 0 (docs/experiments.md, 2026-12-23): photo 3.17 deg / 8.43 mm -> 1.22 deg / 2.66 mm on all 24 views,
     # white-balanced 18.97 dB; pose -> 2.12 deg / 5.07 mm on 20 kept views, 17.05 dB
     masks: str = "photo"
     learn: LearnBakeConfig = field(default_factory=_demo_learn_bake)  # its seed is this config's seed

@@ -144,7 +144,6 @@ def run_learn_texture(args: argparse.Namespace) -> int:
         pre = pretrain_geometry(ds.mesh, cfg.pretrain, out, resume=not args.no_resume)
     tr = TextureTrainer(pre, ds, cfg.train, out)
     tr.train(resume=not args.no_resume)
-    log.info("pose refinement: %s", tr.refine_setting())
     if tr.refiner is not None:
         from .refined import write_refined_poses
 
