@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ def photo_crops(ds, oid: int, im_ids: list[int], S: int, n: int) -> np.ndarray:
     from texpose.pose.predict import gt_detections
 
     scene = ds.scene(0, "test")
-    dets = [d for d in gt_detections(scene, [oid], im_ids[:n])][:n]
+    dets = gt_detections(scene, [oid], im_ids[:n])[:n]
     return np.stack([input_and_output_crops(d.bbox, S)[0].warp(scene.rgb(d.im_id), antialias=True) for d in dets])
 
 
@@ -67,7 +66,6 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
 
-    import torch
     from pose import sim_eval
 
     from texpose.data.bop import BopDataset
@@ -75,9 +73,10 @@ def main(argv=None) -> int:
     from texpose.pipeline import stages as S
     from texpose.pipeline.loop import open_run
     from texpose.pipeline.selfsup_demo import SelfSupDemoConfig, loop_config, make_demo_data
-    from texpose.pose.run import load_objects, synth_config_for
+    from texpose.pose.predict import PosePredictor
+    from texpose.pose.run import load_objects, training_synth_config
     from texpose.pose.synth import synth_bank
-    from texpose.pose.train import load_checkpoint, select_objects
+    from texpose.pose.train import load_checkpoint
     from texpose.runinfo import set_threads
 
     set_threads(a.threads)
@@ -92,22 +91,18 @@ def main(argv=None) -> int:
     ck = load_checkpoint(pre.result["checkpoint"])
     size = ck["model_config"]["input_size"]
     mode = "hybrid" if ck["model_config"]["patch_pnp"] else "pnp"
-    pc = cfg.pose  # the training crops' own recipe (texpose.pose.run), highlights and colour jitter included
-    synth = synth_config_for(ds, views=pc.views, depth_mm=tuple(pc.depth_mm), supersample=pc.supersample,
-                             p_specular=pc.p_specular, object_jitter=pc.object_jitter)
+    synth = training_synth_config(ds, cfg.pose)  # the training crops' own recipe
+    pred = PosePredictor(pre.result["checkpoint"], mode=mode)
     res, rows = {"crops": a.crops, "mode": mode, "per_object": {}}, []
     (out / "estimator").mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        for o, c in zip(*load_objects(ds, cfg.obj_ids)):
-            sub = Path(tmp) / f"obj_{o.obj_id}.pt"
-            torch.save(select_objects(ck, [o.obj_id]), sub)
-            true = load_mesh(data.true_models[o.obj_id])
-            banks = {"cad": synth_bank([c.mesh], [o.syms], a.crops, size, 10_000, synth, progress=False),
-                     "true": synth_bank([true], [o.syms], a.crops, size, 10_000, synth, progress=False)}
-            r = {k: sim_eval(str(sub), b, o, c.mesh.vertices, mode, c) for k, b in banks.items()}
-            res["per_object"][str(o.obj_id)] = r
-            rows += [banks["cad"].rgb[:10], banks["true"].rgb[:10],
-                     photo_crops(ds, o.obj_id, data.test[o.obj_id], size, 10)]
+    for o, c in zip(*load_objects(ds, cfg.obj_ids)):
+        true = load_mesh(data.true_models[o.obj_id])
+        banks = {"cad": synth_bank([c.mesh], [o.syms], a.crops, size, 10_000, synth, progress=False),
+                 "true": synth_bank([true], [o.syms], a.crops, size, 10_000, synth, progress=False)}
+        res["per_object"][str(o.obj_id)] = {k: sim_eval(pred.model, b, o, c.mesh.vertices, mode, c,
+                                                        obj_index=pred.index[o.obj_id]) for k, b in banks.items()}
+        rows += [banks["cad"].rgb[:10], banks["true"].rgb[:10],
+                 photo_crops(ds, o.obj_id, data.test[o.obj_id], size, 10)]
     res["photos_a"] = ev_a.get("table")
     labels = [f"{t}, obj {k}" for k in res["per_object"] for t in ("ray-cast CAD", "ray-cast true", "photos")]
     figure(rows, labels, out / "estimator" / "crops.png")

@@ -40,6 +40,13 @@ def synth_config_for(dataset: BopDataset, **overrides) -> SynthConfig:
     return replace(cfg, **overrides)
 
 
+def training_synth_config(dataset: BopDataset, cfg: PoseTrainConfig) -> SynthConfig:
+    """The ray-cast crops a training run of ``cfg`` draws (views, depths, supersampling, highlights and the
+    object's colour jitter) in the dataset's camera."""
+    return synth_config_for(dataset, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample,
+                            p_specular=cfg.p_specular, object_jitter=cfg.object_jitter)
+
+
 def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
     """File name of the ray-cast crops of a training run in its folder (reused by a fine-tune)."""
     # v2: each crop from its own generator (synth_bank), the same with any number of workers;
@@ -112,8 +119,7 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
         cfg = replace(cfg, model=PoseModelConfig(**mc))  # the caller's config stays as it was
     S = cfg.model.input_size
     objs, casters = load_objects(ds, list(cfg.obj_ids))
-    synth = synth_config_for(ds, views=cfg.views, depth_mm=tuple(cfg.depth_mm), supersample=cfg.supersample,
-                             p_specular=cfg.p_specular, object_jitter=cfg.object_jitter)
+    synth = training_synth_config(ds, cfg)
     rng = np.random.default_rng(cfg.seed)
     banks = []
     if cfg.num_synth > 0:
