@@ -85,7 +85,8 @@ TINY = {"n_train": 4, "n_test": 3, "samples": 2, "distractors": [1, 2], "threads
         "pose": {"num_synth": 120, "iterations": 40, "batch_size": 16, "augment": {"clutter_images": 4,
                                                                                   "clutter_size": 32}},
         "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
-        "render": {"frames": 4, "crop": {"size": 64}, "samples": 2}, "finetune": {"iterations": 20}}
+        "render": {"frames": 4, "crop": {"size": 64}, "samples": 2}, "finetune": {"iterations": 20},
+        "search": {"candidates": 20, "keep": 1, "fine_candidates": 5}}
 
 
 @pytest.mark.slow
@@ -124,8 +125,21 @@ def test_selfsup_demo_tiny_end_to_end(tmp_path):
     assert job_c["objects"][0]["path"].endswith("models_true/obj_000001.ply")
     for f in ("report.json", "report.html", "texture_vs_truth.png", "recall_add_s.png", "run_info_selfsup_demo.json"):
         assert (out / f).is_file(), f
+    # the labels' search ran (the estimator's predictions kept beside), and its effect is scored against the truth
+    lab = json.loads((out / "texpose/loop1/labels/.done.json").read_text())["result"]
+    assert lab["search"]["per_object"]["1"]["views"] == 4
+    assert (out / "texpose/loop1/labels/before_search/obj_000001/poses.csv").is_file()
+    # (d) read (b)'s labels (the same stage key) from its own copy
+    lab_d = json.loads((out / "pseudo/loop1/labels/.done.json").read_text())["result"]
+    assert lab_d["per_object"]["1"]["poses"] == str((out / "pseudo/loop1/labels/obj_000001/poses.csv").resolve())
+    assert (out / "pseudo/loop1/labels/obj_000001/poses.csv").read_text() == \
+        (out / "texpose/loop1/labels/obj_000001/poses.csv").read_text()
+    errs = rep["label_pose_errors"]["1"]
+    assert set(errs) == {"predicted", "searched"} and all(e["views"] == 4 for e in errs.values())
+    assert all(0 <= e["median_re_deg"] <= 180 for e in errs.values())
     doc = (out / "report.html").read_text()
     assert "texture against the truth" in doc and "(c) upper bound (true texture)" in doc
+    assert "labels on the training photos against their truth" in doc
     # a rerun resumes: nothing is rendered or trained again, the same numbers
     again = run_selfsup_demo(cfg)
     assert again["demo"] == rep["demo"] and again["seconds"]["this_call"] < 0.5 * rep["seconds"]["this_call"]

@@ -21,6 +21,16 @@ def make_K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def scaled_K(K: np.ndarray, s: float) -> np.ndarray:
+    """Intrinsics of the image resized by ``s`` (pixel centres at integers: u' = s (u + 0.5) - 0.5)."""
+    Ks = np.array(K, dtype=np.float64).copy()
+    Ks[0, 0] *= s
+    Ks[1, 1] *= s
+    Ks[0, 2] = s * (K[0, 2] + 0.5) - 0.5
+    Ks[1, 2] = s * (K[1, 2] + 0.5) - 0.5
+    return Ks
+
+
 def project(pts_c: np.ndarray, cam_K: np.ndarray) -> np.ndarray:
     """Camera-frame points (N, 3) -> pixel coordinates (N, 2)."""
     p = np.asarray(pts_c, dtype=np.float64) @ np.asarray(cam_K, dtype=np.float64).T

@@ -27,7 +27,7 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
                                    "object on 2 cores).")
     s.add_argument("--dataset", help="BOP dataset root (models/, camera.json, SPLIT/SCENE); without it: the "
                    "embedded demo (texpose.pipeline.selfsup_demo: offline, photos whose only gap to the renders "
-                   "is the texture; about 30 min per object on 2 cores)")
+                   "is the texture; about 45 min for one object on 2 cores)")
     s.add_argument("--scene-id", type=int, help="(dataset) the scene of the images")
     s.add_argument("--split", default="test")
     s.add_argument("--obj-ids", help="(dataset) objects, e.g. 1,5,9")
@@ -172,7 +172,7 @@ def run_config_cli(args) -> int:
 # ---------------------------------------------------------------- texpose bake
 BAKE_DESCRIPTION = """Learn an object's real texture from photos with rough poses, and bake it into a textured mesh.
 
-With no --dataset: the embedded demo (offline, about 5-15 minutes on 2 CPU cores). It makes an
+With no --dataset: the embedded demo (offline, about 7 minutes on 2 CPU cores). It makes an
 object with a known true texture, renders "real" photos of it with Blender, perturbs their poses,
 learns the texture from them, bakes and exports it, and scores it on held-out photos:
 OUT/{side_by_side.png, report.json, baked/obj_000001.{obj,mtl,png,glb,ply}} (OUT: runs/bake_demo).

@@ -57,6 +57,7 @@ from ..bake.export import GLB_FRAMES
 from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
 from ..pose.config import PoseTrainConfig, pose_recipe
 from ..pose.detector.config import DetectConfig, DetectorTrainConfig
+from ..pose.search import PoseSearchConfig
 from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec, RenderSettings
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .refine import RefineConfig
@@ -82,6 +83,10 @@ class PredictConfig:
                                 # gt-jitter: GT amodal boxes with a fixed jitter (benchmark only: a label)
     box_seed: int = 0           # seed of the jittered GT boxes (the same boxes for every method)
     detect: DetectConfig = field(default_factory=DetectConfig)  # peaks, NMS, top-k of the detector
+    # (2) only: a wide-reach render-and-compare search of each training photo's predicted pose, CAD colours
+    # against the photo inside the predicted mask (texpose.pose.search). Off by default: it needs CAD colours
+    # with a pattern (the selfsup demo's, where it takes the labels from 17.4 to 7.1 deg median rotation error)
+    search: PoseSearchConfig = field(default_factory=PoseSearchConfig)
 
 
 def _loop_crops() -> CropSpec:

@@ -139,6 +139,13 @@ def selfsup_demo_page(out: Path, report: dict) -> Path:
             for o in tex["per_object"]]
     tables.append(Table("texture against the truth: masked PSNR (dB) of unlit renders at the test poses",
                         ["object", *keys, *[f"{k} (white-balanced)" for k in keys]], trow))
+    lab = report.get("label_pose_errors") or {}
+    lrow = [[o, k, v["views"], v["median_re_deg"], v["median_te_mm"], 100 * v["re_below_10deg"]]
+            for o, r in lab.items() for k, v in r.items()]
+    if lrow:
+        tables.append(Table("(b)'s labels on the training photos against their truth", [
+            "object", "labels", "views", "median rotation error (deg)", "median translation error (mm)",
+            "rotation < 10 deg (%)"], lrow, report.get("label_pose_errors_what", "")))
     secs = report["seconds"]
     tables.append(Table("time (s)", list(secs), [[secs[k] for k in secs]]))
     glb = None

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..geometry.camera import scaled_K
 from ..geometry.raycast import MeshRaycaster
 from ..geometry.rotations import axis_angle_to_matrix
 
@@ -26,16 +27,6 @@ class RefineConfig:
     depth_frac: float = 0.03
     min_step_frac: float = 0.1     # stop when the steps shrank below this fraction of the initial ones
     align_iters: int = 3           # coarse translation alignment (centroid + area) before the search
-
-
-def scaled_K(K: np.ndarray, s: float) -> np.ndarray:
-    """Intrinsics of the image resized by ``s`` (pixel centres at integers: u' = s (u + 0.5) - 0.5)."""
-    Ks = np.array(K, dtype=np.float64).copy()
-    Ks[0, 0] *= s
-    Ks[1, 1] *= s
-    Ks[0, 2] = s * (K[0, 2] + 0.5) - 0.5
-    Ks[1, 2] = s * (K[1, 2] + 0.5) - 0.5
-    return Ks
 
 
 def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:

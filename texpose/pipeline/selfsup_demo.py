@@ -15,10 +15,12 @@ are Blender renders themselves, of objects whose true texture is known, so the c
    scores read);
 3. (a) the estimator trained on renders of the CAD colours (the pose recipe, at the demo's budget):
    the loop's eval/syn; (b) the loop as ``texpose selfsup`` runs it on a dataset (OUT/texpose): poses and
-   masks predicted on the training photos, the texture learned from them, baked, rendered and the
-   estimator fine-tuned; (c) the upper bound: (a) fine-tuned with the same budget on renders of the
+   masks predicted on the training photos, the poses searched against the photos with the CAD colours
+   (texpose.pose.search: the estimator is ~17 deg off there, the search brings them to ~6), the texture
+   learned from them, baked, rendered and the estimator fine-tuned; (c) the upper bound: (a) fine-tuned with the same budget on renders of the
    *true* texture at the same poses (OUT/true_texture: (b) and (c) differ by the texture alone); (d) the
-   pseudo-pose baseline (OUT/pseudo); (a)-(d) share one pretraining (OUT/models) and the jittered GT boxes;
+   pseudo-pose baseline (OUT/pseudo, on (b)'s searched labels); (a)-(d) share one pretraining (OUT/models)
+   and the jittered GT boxes;
 4. the texture against the truth: unlit renders of the learned atlas (from the predicted poses, and from
    the GT poses: OUT/gt_poses) and of the CAD colours against the true texture at the test photos' poses;
 5. OUT/report.json (its ``"demo"``: ADD(-S) of (a)-(d), texture PSNR), OUT/report.html, figures.
@@ -38,6 +40,7 @@ from ..config import ConfigError, seed_sequence
 from ..data.bop import BopDataset
 from ..data.io import read_json, write_image, write_json
 from ..pose.config import PoseTrainConfig, pose_recipe
+from ..pose.search import PoseSearchConfig
 from ..runinfo import config_key, key_hash, to_jsonable, write_run_info
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .config import FinetuneConfig, PredictConfig, RenderStageConfig, SelfSupConfig
@@ -72,7 +75,7 @@ def _demo_texture() -> LearnConfig:
 
 @dataclass
 class SelfSupDemoConfig:
-    """The demo's sizes: one object in about 40 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
+    """The demo's sizes: one object in about 45 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
 
     out: str = "runs/selfsup_demo"
     seed: int = 0
@@ -100,6 +103,9 @@ class SelfSupDemoConfig:
     bake: BakeConfig = field(default_factory=lambda: BakeConfig(resolution=512))
     render: RenderStageConfig = field(default_factory=_demo_render)
     finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(iterations=600))
+    # the labels' wide-reach search with the CAD colours (texpose.pose.search): the demo's estimator is ~17 deg
+    # off on the training photos, beyond what the texture can be learned from (seed 0: 17.4 -> 7.1 deg median)
+    search: PoseSearchConfig = field(default_factory=lambda: PoseSearchConfig(enabled=True))
 
     def __post_init__(self):
         errs = [] if self.seed >= 0 else [f"seed: must be >= 0, got {self.seed}"]
@@ -242,8 +248,24 @@ def loop_config(cfg: SelfSupDemoConfig, data: DemoData, scheme: str, out: Path) 
                          train_images=data.train_images, test_images=data.test_images, out=str(out), scheme=scheme,
                          models_dir=str(Path(cfg.out) / "models"), device=cfg.device, threads=cfg.threads or 1,
                          seed=cfg.seed, progress=cfg.progress, pose=cfg.pose,
-                         predict=PredictConfig(boxes="gt-jitter"), texture=cfg.texture, bake=cfg.bake,
-                         render=replace(cfg.render, device=cfg.render_device), finetune=cfg.finetune)
+                         predict=PredictConfig(boxes="gt-jitter", search=cfg.search), texture=cfg.texture,
+                         bake=cfg.bake, render=replace(cfg.render, device=cfg.render_device), finetune=cfg.finetune)
+
+
+def share_labels(src: Path, dst: Path) -> None:
+    """(d)'s labels are (b)'s: the same model, boxes, photos and search, so the same stage key. Copy (b)'s
+    finished stage (its recorded paths moved along) instead of predicting and searching again; the cache
+    still checks the key when (d) runs, and re-runs the stage should it differ."""
+    from .cache import DONE
+
+    s, d = src / "loop1" / "labels", dst / "loop1" / "labels"
+    if not (s / DONE).is_file() or (d / DONE).is_file():
+        return
+    if d.exists():
+        shutil.rmtree(d)
+    shutil.copytree(s, d)
+    for f in {d / DONE, *d.glob("**/*.json")}:
+        f.write_text(f.read_text().replace(str(s.resolve()), str(d.resolve())).replace(str(s), str(d)))
 
 
 def upper_bound(lc: SelfSupConfig, data: DemoData, out: Path) -> dict:
@@ -326,6 +348,32 @@ def texture_scores(data: DemoData, learned: dict[str, dict[int, str]], out: Path
             "columns": ["photo", "cad", *learned, "true"]}
 
 
+def label_pose_errors(data: DemoData, labels: Path) -> dict:
+    """Median rotation (deg) and translation (mm) errors against the truth of (b)'s labels on the training
+    photos, as predicted and after the search (where it ran): {oid: {"predicted": .., "searched": ..}}."""
+    from ..data.results import read_results
+    from ..geometry.rotations import rotation_error_deg
+
+    scene = BopDataset(data.root).scene(0, "test")
+    before = labels / "before_search"
+    out = {}
+    for oid in data.train:
+        row = {}
+        for k, d in (("predicted", before if before.is_dir() else labels), ("searched", labels)):
+            if k == "searched" and not before.is_dir():
+                continue
+            errs = []
+            for e in read_results(d / f"obj_{oid:06d}" / "poses.csv"):
+                g = next(x for x in scene.gt[e.im_id] if x.obj_id == oid)
+                errs.append((float(rotation_error_deg(e.T_m2c[:3, :3], g.T_m2c[:3, :3])),
+                             float(np.linalg.norm(e.T_m2c[:3, 3] - g.T_m2c[:3, 3]))))
+            a = np.array(errs).reshape(-1, 2)
+            row[k] = {"median_re_deg": float(np.median(a[:, 0])), "median_te_mm": float(np.median(a[:, 1])),
+                      "re_below_10deg": float((a[:, 0] < 10).mean()), "views": len(a)}
+        out[str(oid)] = row
+    return out
+
+
 METRIC_KEYS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "median_re_deg", "median_depth_error")
 
 
@@ -356,7 +404,8 @@ def _result(stage_dir: Path) -> dict:
     return read_json(stage_dir / DONE)["result"]
 
 
-def demo_report(cfg: SelfSupDemoConfig, data: DemoData, table: dict, tex: dict, secs: dict) -> dict:
+def demo_report(cfg: SelfSupDemoConfig, data: DemoData, table: dict, tex: dict, secs: dict,
+                label_errors: dict | None = None) -> dict:
     """report.json: the demo's headline numbers, the per-object metrics of (a)-(d), the texture scores."""
     out = Path(cfg.out)
     add_s = {k: table[k]["mean"]["add_s_recall"] for k in METHODS}
@@ -370,6 +419,9 @@ def demo_report(cfg: SelfSupDemoConfig, data: DemoData, table: dict, tex: dict, 
                 "photos' poses (the CAD colours, the texture learned from the predicted poses, from the GT poses)",
         "gap_closed": None if gap <= 0 else (add_s["b"] - add_s["a"]) / gap,
         "methods": METHODS, "metrics": table, "texture": tex,
+        "label_pose_errors": label_errors,
+        "label_pose_errors_what": "(b)'s labels on the training photos against their truth (read for this report "
+                                  "only): as the estimator predicted them and after the search (predict.search)",
         "boxes": "jittered ground-truth boxes (predict.boxes gt-jitter, the same for every method): the demo "
                  "measures poses, not detection",
         "photos": {"train_per_object": cfg.n_train, "test_per_object": cfg.n_test, "dataset": str(data.root),
@@ -408,6 +460,7 @@ def run_selfsup_demo(cfg: SelfSupDemoConfig) -> dict:
     data = timed("photos", make_demo_data, cfg, out)
     lc = loop_config(cfg, data, "texpose", out / "texpose")
     timed("b_texpose", run_selfsup, lc)
+    share_labels(out / "texpose", out / "pseudo")
     timed("d_pseudo", run_selfsup, replace(lc, scheme="pseudo", out=str(out / "pseudo")))
     ev_c = timed("c_true_texture", upper_bound, lc, data, out / "true_texture")
     gt_tex = timed("texture_from_gt_poses", gt_pose_textures, lc, out / "gt_poses")
@@ -420,7 +473,8 @@ def run_selfsup_demo(cfg: SelfSupDemoConfig) -> dict:
     recall_figure(evals, out / "recall_add_s.png")
     secs["total"] = round(sum(v for k, v in secs.items() if k != "total"), 1)
     secs["this_call"] = round(time.perf_counter() - t0, 1)
-    report = demo_report(cfg, data, method_table(evals), tex, secs)
+    report = demo_report(cfg, data, method_table(evals), tex, secs,
+                         label_pose_errors(data, out / "texpose" / "loop1" / "labels"))
     write_json(out / "report.json", report)
     from .pages import selfsup_demo_page
 

@@ -273,9 +273,44 @@ def predicted_labels(cfg: SelfSupConfig, ds: BopDataset, checkpoint: str, bx: di
         if key not in best or e.score > best[key][2]:
             best[key] = (e.im_id, e.T_m2c, e.score, read_mask(mask_file))
     per_obj = {oid: [v for (im, o), v in sorted(best.items()) if o == oid] for oid in cfg.obj_ids}
-    res = write_labels(d, cfg.scene_id, per_obj, "predicted by f_theta (no labels read)")
+    search = None
+    if cfg.predict.search.enabled:
+        write_labels(d / "before_search", cfg.scene_id, per_obj, "predicted by f_theta, before the search")
+        per_obj, search = searched_labels(cfg, ds, per_obj)
+    res = write_labels(d, cfg.scene_id, per_obj, "predicted by f_theta (no labels read)"
+                       + (", then searched against the photo with the CAD colours" if search else ""))
     res["results"] = str(path)
+    if search:
+        res["search"] = search | {"before": str(d / "before_search")}
     return res
+
+
+def searched_labels(cfg: SelfSupConfig, ds: BopDataset, per_obj: dict) -> tuple[dict, dict]:
+    """The labels' poses after the wide-reach search against their photos (texpose.pose.search: CAD colours
+    vs photo inside the predicted mask); per object the share of views moved and the mean score gain."""
+    from tqdm import tqdm
+
+    from ..geometry.mesh import load_mesh
+    from ..geometry.raycast import MeshRaycaster
+    from ..pose.search import search_pose
+
+    scfg = cfg.predict.search
+    scene, out, stats = ds.scene(cfg.scene_id, cfg.split), {}, {}
+    for oid, items in per_obj.items():
+        mesh = load_mesh(ds.model_path(oid))
+        if mesh.vertex_colors is None and mesh.texture is None:
+            raise DataError(f"{ds.model_path(oid)}: predict.search compares the CAD model's colours with the "
+                            "photos, and this model has neither vertex colours nor a texture")
+        caster, rng = MeshRaycaster(mesh), np.random.default_rng(derive_seed(cfg.seed, "pose_search", oid))
+        out[oid], gains = [], []
+        for im, T, score, mask in tqdm(items, desc=f"pose search obj {oid}", disable=not cfg.progress, leave=False):
+            r = search_pose(caster, scene.rgb(im), mask, scene.camera(im).cam_K, T, scfg, rng)
+            out[oid].append((im, r.T_m2c, score, mask))
+            gains.append((r.moved, r.score - r.score0))
+        g = np.array(gains, dtype=np.float64).reshape(-1, 2)
+        stats[str(oid)] = {"views": len(g), "moved": int(g[:, 0].sum()),
+                           "mean_score_gain": float(g[:, 1].mean()) if len(g) else None}
+    return out, {"per_object": stats, "config": to_jsonable(scfg)}
 
 
 def gt_labels(cfg: SelfSupConfig, ds: BopDataset, d: Path) -> dict:
