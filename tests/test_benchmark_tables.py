@@ -178,3 +178,21 @@ def test_pose_dataset_tables_and_gpu_check_without_cuda(load_script, tmp_path, m
     with pytest.raises(DeviceError, match="sees no CUDA device"):
         pd.main(["--preset", "gpu", "--obj-ids", "9", "--out", str(tmp_path)])
     assert not any(tmp_path.rglob("*.npz"))
+
+
+def test_pose_search_benchmark_sets_and_errors(load_script):
+    ps = load_script("benchmarks/pose_search.py")
+    cfg = ps.parse_sets(["candidates=50", "reach_deg=30", "depth_steps=0.95,1.05"])
+    assert cfg.enabled and cfg.candidates == 50 and cfg.reach_deg == 30.0 and cfg.depth_steps == (0.95, 1.05)
+    with pytest.raises(SystemExit, match="unknown key"):
+        ps.parse_sets(["reach=30"])
+    from texpose.geometry.rotations import axis_angle_to_matrix
+
+    G = np.eye(4)
+    G[:3, 3] = [0.0, 0.0, 800.0]
+    T = G.copy()
+    T[:3, :3] = axis_angle_to_matrix(np.radians([0.0, 0.0, 12.0]))
+    T[:3, 3] += [3.0, 4.0, 0.0]
+    e = ps.errors([T, G], [G, G])
+    assert np.allclose(e, [[12.0, 5.0], [0.0, 0.0]], atol=1e-6)
+    assert "within 10 deg  50.0 %" in ps.row("x", e, float(np.median(e[:, 0])))

@@ -27,7 +27,7 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
                                    "object on 2 cores).")
     s.add_argument("--dataset", help="BOP dataset root (models/, camera.json, SPLIT/SCENE); without it: the "
                    "embedded demo (texpose.pipeline.selfsup_demo: offline, photos whose only gap to the renders "
-                   "is the texture; about 45 min for one object on 2 cores)")
+                   "is the texture; about 50 min for one object on 2 cores)")
     s.add_argument("--scene-id", type=int, help="(dataset) the scene of the images")
     s.add_argument("--split", default="test")
     s.add_argument("--obj-ids", help="(dataset) objects, e.g. 1,5,9")

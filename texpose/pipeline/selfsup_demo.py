@@ -17,8 +17,8 @@ are Blender renders themselves, of objects whose true texture is known, so the c
    the loop's eval/syn; (b) the loop as ``texpose selfsup`` runs it on a dataset (OUT/texpose): poses and
    masks predicted on the training photos, the poses searched against the photos with the CAD colours
    (texpose.pose.search: the estimator is ~17 deg off there, the search brings them to ~6), the texture
-   learned from them, baked, rendered and the estimator fine-tuned; (c) the upper bound: (a) fine-tuned with the same budget on renders of the
-   *true* texture at the same poses (OUT/true_texture: (b) and (c) differ by the texture alone); (d) the
+   learned from them, baked, rendered and the estimator fine-tuned; (c) the upper bound: (a) fine-tuned
+   with the same budget on renders of the *true* texture at the same poses (OUT/true_texture: (b) and (c) differ by the texture alone); (d) the
    pseudo-pose baseline (OUT/pseudo, on (b)'s searched labels); (a)-(d) share one pretraining (OUT/models)
    and the jittered GT boxes;
 4. the texture against the truth: unlit renders of the learned atlas (from the predicted poses, and from
@@ -75,7 +75,8 @@ def _demo_texture() -> LearnConfig:
 
 @dataclass
 class SelfSupDemoConfig:
-    """The demo's sizes: one object in about 45 minutes on 2 CPU cores (seed 0, docs/experiments.md)."""
+    """The demo's sizes: one object in about 50 minutes on 2 CPU cores (seed 1, from scratch: 51;
+    docs/experiments.md)."""
 
     out: str = "runs/selfsup_demo"
     seed: int = 0

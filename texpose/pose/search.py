@@ -37,7 +37,7 @@ from ..geometry.raycast import MeshRaycaster
 
 @dataclass
 class PoseSearchConfig:
-    """The search's sizes; on 2 CPU cores about 1.5 s per view at the defaults (64-px objects)."""
+    """The search's sizes; on 2 CPU cores about 2.5 s per view at the defaults (objects ~60 px wide)."""
 
     enabled: bool = False
     reach_deg: float = 45.0            # coarse stage: rotations within this angle of the prediction
