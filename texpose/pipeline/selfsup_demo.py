@@ -18,9 +18,9 @@ are Blender renders themselves, of objects whose true texture is known, so the c
    masks predicted on the training photos, the poses searched against the photos with the CAD colours
    (texpose.pose.search: the estimator is ~17 deg off there, the search brings them to ~6), the texture
    learned from them, baked, rendered and the estimator fine-tuned; (c) the upper bound: (a) fine-tuned
-   with the same budget on renders of the *true* texture at the same poses (OUT/true_texture: (b) and (c) differ by the texture alone); (d) the
-   pseudo-pose baseline (OUT/pseudo, on (b)'s searched labels); (a)-(d) share one pretraining (OUT/models)
-   and the jittered GT boxes;
+   with the same budget on renders of the *true* texture at the same poses (OUT/true_texture: (b) and (c)
+   differ by the texture alone); (d) the pseudo-pose baseline (OUT/pseudo, on (b)'s searched labels);
+   (a)-(d) share one pretraining (OUT/models) and the jittered GT boxes;
 4. the texture against the truth: unlit renders of the learned atlas (from the predicted poses, and from
    the GT poses: OUT/gt_poses) and of the CAD colours against the true texture at the test photos' poses;
 5. OUT/report.json (its ``"demo"``: ADD(-S) of (a)-(d), texture PSNR), OUT/report.html, figures.
