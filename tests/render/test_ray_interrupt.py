@@ -39,9 +39,12 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     t0 = time.time()
     while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 240 and p.poll() is None:
         time.sleep(0.1)
+    ended_by_itself = p.poll() is not None
     p.send_signal(signal.SIGINT)
-    p.communicate(timeout=120)
-    assert p.returncode != 0
+    log = p.communicate(timeout=120)[0].decode(errors="replace")[-3000:]
+    n_done = len(list(out.glob("train_pbr/*/.done/*.json")))
+    # the driver's own output names what happened if it did not stop on the signal (a CI run once saw exit 0)
+    assert not ended_by_itself and p.returncode != 0, (ended_by_itself, p.returncode, n_done, log)
     for chunk in (out / "train_pbr").iterdir():
         done = {m.stem for m in (chunk / ".done").glob("*.json")}
         for sub in ("rgb", "depth", "mask", "mask_visib", "coords"):

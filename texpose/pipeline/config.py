@@ -85,7 +85,7 @@ class PredictConfig:
     detect: DetectConfig = field(default_factory=DetectConfig)  # peaks, NMS, top-k of the detector
     # (2) only: a wide-reach render-and-compare search of each training photo's predicted pose, CAD colours
     # against the photo inside the predicted mask (texpose.pose.search). Off by default: it needs CAD colours
-    # with a pattern (the selfsup demo's, where it takes the labels from 17.4 to 7.1 deg median rotation error)
+    # with a pattern (the selfsup demo's: labels 17.4 -> 6.3 deg median rotation error at seed 0, 17.2 -> 7.9 at 1)
     search: PoseSearchConfig = field(default_factory=PoseSearchConfig)
 
 
