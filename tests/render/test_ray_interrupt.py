@@ -25,8 +25,9 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     import sys
     import time
 
-    # long enough (60 frames) that the signal arrives while it renders
-    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=60, shards=3,
+    # long enough (200 frames) that the signal arrives while it renders: with 60, under the suite's load in CI, the
+    # driver wrote its first done marker only after the workers had rendered every frame (exit 0, all 60 done)
+    d = tiny_job([{"path": str(lmo_root / "models" / "obj_000009.ply"), "obj_id": 9}], num_frames=200, shards=4,
                  workers=2, name="interrupted", crop={"enabled": True, "size": 64}, recipe={"name": "hdri"},
                  render={"samples": 4, "threads": 1})
     job_file = tmp_path / "job.json"
@@ -55,6 +56,6 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     left = subprocess.run(["pgrep", "-f", "blender.worker .*texpose_ray_pid"], capture_output=True,
                           text=True).stdout.split()
     assert not left, "Blender workers left running"
-    assert len(list(out.glob("train_pbr/*/.done/*.json"))) < 60
+    assert len(list(out.glob("train_pbr/*/.done/*.json"))) < 200
     run_job(job_from_dict(d).validate(), progress=False)  # resumes to the whole job
-    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 60
+    assert len(list(out.glob("train_pbr/*/rgb/*.png"))) == 200
