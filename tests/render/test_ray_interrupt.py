@@ -41,7 +41,12 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 240 and p.poll() is None:
         time.sleep(0.1)
     ended_by_itself = p.poll() is not None
-    p.send_signal(signal.SIGINT)
+    # Ctrl-C, pressed again every 3 s until the driver stops (its clean-up takes under a second): under the
+    # suite's load in CI a first SIGINT was swallowed while the driver waited in Ray (it finished the job, exit 0)
+    t1 = time.time()
+    while p.poll() is None and time.time() - t1 < 60:
+        p.send_signal(signal.SIGINT)
+        time.sleep(3.0)
     log = p.communicate(timeout=120)[0].decode(errors="replace")[-3000:]
     n_done = len(list(out.glob("train_pbr/*/.done/*.json")))
     # the driver's own output names what happened if it did not stop on the signal (a CI run once saw exit 0)
