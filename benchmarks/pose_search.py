@@ -27,10 +27,11 @@ sys.path.insert(0, str(REPO))
 
 def errors(poses: list[np.ndarray], gts: list[np.ndarray]) -> np.ndarray:
     """(N, 2) rotation (deg) and translation (mm) errors of (4, 4) poses against their GT."""
-    from texpose.geometry.rotations import rotation_error_deg
+    from texpose.eval.pose_metrics import re_te
 
-    return np.array([[float(rotation_error_deg(T[:3, :3], G[:3, :3])), float(np.linalg.norm(T[:3, 3] - G[:3, 3]))]
-                     for T, G in zip(poses, gts)]).reshape(-1, 2)
+    if not poses:
+        return np.zeros((0, 2))
+    return np.stack(re_te(np.stack(poses), np.stack(gts)), axis=1)
 
 
 def row(name: str, e: np.ndarray, base: float, secs: float | None = None) -> str:

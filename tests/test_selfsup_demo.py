@@ -3,6 +3,7 @@ camera, the CLI's modes, and a tiny version end to end (its stages, files and re
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -144,6 +145,17 @@ def test_selfsup_demo_tiny_end_to_end(tmp_path):
     again = run_selfsup_demo(cfg)
     assert again["demo"] == rep["demo"] and again["seconds"]["this_call"] < 0.5 * rep["seconds"]["this_call"]
     assert again["seconds"]["b_texpose"] == rep["seconds"]["b_texpose"]  # the time of the call that did the work
+    # the same seed, the same numbers: (c) and the GT-pose texture learned, baked, rendered (Blender),
+    # fine-tuned and evaluated again from nothing give the same files and figures to the last bit
+    def made(sub):
+        return {f.relative_to(out): f.read_bytes() for f in (out / sub).rglob("*") if f.suffix in (".png", ".ply")}
+    files = made("true_texture/loop1/render") | made("gt_poses/loop1/texture")
+    assert len(files) > 4
+    for sub in ("true_texture", "gt_poses"):
+        shutil.rmtree(out / sub)
+    redo = run_selfsup_demo(cfg)
+    assert made("true_texture/loop1/render") | made("gt_poses/loop1/texture") == files
+    assert redo["demo"] == rep["demo"] and redo["metrics"]["c"] == rep["metrics"]["c"]
 
 
 def test_texture_scores_rank_the_truth_above_the_cad_and_write_the_figure(tmp_path):

@@ -31,3 +31,22 @@ def test_hashed_levels_and_gradients_are_local():
     # across cells -> tiny moves change the output only a little
     e = g(x + 1e-4)
     assert (e - y).abs().max() < 1e-3
+
+
+def test_gradients_repeat_to_the_last_bit_on_several_threads():
+    """The same seed, the same texture: the table's gradient, accumulated over many points sharing
+    vertices, must not depend on how the threads interleave (``table[idx]``'s backward did: ~1e-6)."""
+    g = HashGrid(levels=8, features=2, log2_table=17, base_res=16, max_res=512)
+    x = torch.rand(200_000, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    w = torch.linspace(0, 1, g.out_dim)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(3):
+            g.zero_grad()
+            (g(x) * w).sum().backward()
+            grads.append(g.table.grad.clone())
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(grads[0], a) for a in grads[1:])

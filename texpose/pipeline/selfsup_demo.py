@@ -353,24 +353,20 @@ def label_pose_errors(data: DemoData, labels: Path) -> dict:
     """Median rotation (deg) and translation (mm) errors against the truth of (b)'s labels on the training
     photos, as predicted and after the search (where it ran): {oid: {"predicted": .., "searched": ..}}."""
     from ..data.results import read_results
-    from ..geometry.rotations import rotation_error_deg
+    from ..eval.pose_metrics import re_te
 
     scene = BopDataset(data.root).scene(0, "test")
     before = labels / "before_search"
+    folders = [("predicted", before), ("searched", labels)] if before.is_dir() else [("predicted", labels)]
     out = {}
     for oid in data.train:
         row = {}
-        for k, d in (("predicted", before if before.is_dir() else labels), ("searched", labels)):
-            if k == "searched" and not before.is_dir():
-                continue
-            errs = []
-            for e in read_results(d / f"obj_{oid:06d}" / "poses.csv"):
-                g = next(x for x in scene.gt[e.im_id] if x.obj_id == oid)
-                errs.append((float(rotation_error_deg(e.T_m2c[:3, :3], g.T_m2c[:3, :3])),
-                             float(np.linalg.norm(e.T_m2c[:3, 3] - g.T_m2c[:3, 3]))))
-            a = np.array(errs).reshape(-1, 2)
-            row[k] = {"median_re_deg": float(np.median(a[:, 0])), "median_te_mm": float(np.median(a[:, 1])),
-                      "re_below_10deg": float((a[:, 0] < 10).mean()), "views": len(a)}
+        for k, d in folders:
+            ests = read_results(d / f"obj_{oid:06d}" / "poses.csv")
+            gts = [next(x for x in scene.gt[e.im_id] if x.obj_id == oid).T_m2c for e in ests]
+            re, te = re_te(np.stack([e.T_m2c for e in ests]), np.stack(gts)) if ests else (np.zeros(0),) * 2
+            row[k] = {"median_re_deg": float(np.median(re)), "median_te_mm": float(np.median(te)),
+                      "re_below_10deg": float((re < 10).mean()), "views": len(re)}
         out[str(oid)] = row
     return out
 

@@ -62,7 +62,9 @@ class HashGrid(nn.Module):
             else:
                 idx = (v[..., 0] * _PRIMES[0]) ^ (v[..., 1] * _PRIMES[1]) ^ (v[..., 2] * _PRIMES[2])
                 idx = idx % size
-            f = self.table[idx + self.offsets[lvl]]  # (N, 8, F)
+            # index_select, not table[idx]: its backward (index_add_) is deterministic on CPU threads and 3x
+            # faster; advanced indexing accumulates its gradient in thread order (run-to-run 1e-6 differences)
+            f = self.table.index_select(0, (idx + self.offsets[lvl]).reshape(-1)).view(*idx.shape, -1)  # (N, 8, F)
             c = self.corners[None].to(w.dtype)
             cw = (c * w[:, None, :] + (1 - c) * (1 - w[:, None, :])).prod(-1)  # (N, 8)
             out = (f * cw[..., None]).sum(1)
