@@ -11,12 +11,13 @@ TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); echo $$(( n < 4 ? n :
 # a file's tests stay in one worker, so its module fixtures are made once
 PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
-.PHONY: demo demo-selfsup test test-fast bench clean-venv
+.PHONY: demo demo-selfsup test test-fast bench wheel clean-venv
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null || { echo "error: $(PY) not found (bpy 5.0.1 needs exactly Python 3.11)"; exit 1; }
 	test -d $(VENV) || $(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade "pip>=24"
+	# setuptools too: Python 3.11's venv has an old one, and wheels are built with it (make wheel, tests/test_wheel.py)
+	$(BIN)/pip install -q --upgrade "pip>=24" "setuptools>=77"
 	# torch first and pinned: an open range would pull a multi-GB CUDA build.
 	$(BIN)/pip install -q "torch==2.13.0"
 	$(BIN)/pip install -q -e ".[dev,ray]"
@@ -44,6 +45,12 @@ test: $(STAMP) $(VIEWER)
 # unit tests: no Blender renders, no end-to-end runs (a few minutes)
 test-fast: $(STAMP) $(VIEWER)
 	$(PYTEST) -m "not slow and not blender" tests
+
+# dist/texpose-*.whl with its package data: the scene recipes and, fetched first, the reports' 3D viewer
+wheel: $(STAMP) $(VIEWER)
+	@test -f $(VIEWER) || echo "note: no $(VIEWER): the wheel's reports will show a static image, not the 3D view"
+	# a fresh build/: setuptools packs all of build/lib, stale copies of moved or deleted files included
+	rm -rf build && $(BIN)/python -m pip wheel -q --no-deps --no-build-isolation -w dist .
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

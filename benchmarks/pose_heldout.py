@@ -145,10 +145,10 @@ def variants(ck: Path) -> dict[str, dict]:
     """The ways of turning the maps into a pose that this model supports (predict's keyword arguments)."""
     import inspect
 
-    import torch
     from texpose.pose.predict import predict_dataset
+    from texpose.pose.train import load_checkpoint  # as data only: a checkpoint never runs code
 
-    mc = torch.load(ck, map_location="cpu", weights_only=False)["model_config"]
+    mc = load_checkpoint(ck)["model_config"]
     out = {"hybrid": {"mode": "hybrid"}, "pnp": {"mode": "pnp"}}
     if "refine" in inspect.signature(predict_dataset).parameters:  # today's code (the old one has neither)
         from texpose.pose.pnp import PnPConfig

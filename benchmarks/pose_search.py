@@ -1,11 +1,12 @@
-"""The labels' pose search (texpose.pose.search) on a finished selfsup demo: the estimator's predictions on
-the training photos against their truth, before and after the search, at the defaults and at settings given.
+"""The labels' pose search (texpose.pose.search) on a finished selfsup demo or loop: the estimator's predictions
+on the training photos against their truth, before and after the search, at the defaults and at settings given.
 
     python benchmarks/pose_search.py --run runs/selfsup_demo [--set candidates=100 --set reach_deg=30]
                                      [--objects 1] [--views 60] [--threads 2]
 
 Reads RUN/texpose/loop1/labels (its before_search/ when the run searched: the estimator's own predictions,
-and their predicted masks), the photos and their GT in RUN/data, and the CAD colours in RUN/data/models;
+and their predicted masks), the photos and their GT in RUN/data, and the CAD colours in RUN/data/models (a
+loop's OUT: OUT/loop1/labels, and the dataset and scene of its run_info_selfsup.json);
 prints per object the median rotation / translation error and the share within 10 deg of the predictions
 (the baseline, measured here), then of the searched poses at the defaults and, with --set, at those
 settings, with the seconds per view and the ratio of the median rotation error to the baseline's.
@@ -54,16 +55,35 @@ def parse_sets(items: list[str]):
     return replace(base, **out)
 
 
+def run_labels(run: Path):
+    """(labels folder, dataset, scene) of a selfsup demo folder (RUN/texpose/loop1/labels, RUN/data scene 0) or
+    of a loop's OUT on any dataset (OUT/loop1/labels; dataset, scene and split from its run_info_selfsup.json)."""
+    import json
+
+    from texpose.data.bop import BopDataset
+
+    if (run / "loop1" / "labels").is_dir():
+        cfg = json.loads((run / "run_info_selfsup.json").read_text())["config"]
+        ds = BopDataset(cfg["dataset"])
+        return run / "loop1" / "labels", ds, ds.scene(cfg["scene_id"], cfg.get("split", "test"))
+    labels = run / "texpose" / "loop1" / "labels"
+    if not labels.is_dir():
+        raise SystemExit(f"{run}: no labels (loop1/labels or texpose/loop1/labels); run `texpose selfsup --out "
+                         f"{run}` first")
+    ds = BopDataset(run / "data")
+    return labels, ds, ds.scene(0, "test")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", required=True, help="a finished `texpose selfsup` demo folder (its OUT)")
+    ap.add_argument("--run", required=True, help="a finished `texpose selfsup` demo folder, or a loop's OUT on a "
+                    "dataset with GT (e.g. benchmarks/selfsup.py's OUT/cpu/obj_000009/texpose)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a PoseSearchConfig field")
     ap.add_argument("--objects", default=None, help="object ids, comma-separated (default: every labelled one)")
     ap.add_argument("--views", type=int, default=None, help="at most this many views per object")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
 
-    from texpose.data.bop import BopDataset
     from texpose.data.io import read_mask
     from texpose.data.results import read_results
     from texpose.geometry.mesh import load_mesh
@@ -73,12 +93,8 @@ def main(argv=None) -> int:
 
     set_threads(a.threads)
     run = Path(a.run)
-    labels = run / "texpose" / "loop1" / "labels"
+    labels, ds, scene = run_labels(run)
     src = labels / "before_search" if (labels / "before_search").is_dir() else labels
-    if not src.is_dir():
-        raise SystemExit(f"{labels}: no labels; run `texpose selfsup --out {run}` first")
-    ds = BopDataset(run / "data")
-    scene = ds.scene(0, "test")
     configs = {"defaults": PoseSearchConfig(enabled=True)}
     if a.set:
         configs[" ".join(a.set)] = parse_sets(a.set)

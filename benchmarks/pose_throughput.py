@@ -4,9 +4,10 @@
 CPU: the baseline) against the fused AdamW, and the fused AdamW with NHWC (channels_last)
 activations, the default. ``--compare backbones``: the from-scratch ResNet encoder at 64 px (the
 baseline) against the ImageNet-pretrained EfficientNet-Lite0 at 64 and 128 px, and the ResNet at 128 px
-(with the full decoder, and with a narrower finest level: ``decoder_fine_width``).
+(with the full decoder, and with a narrower finest level: ``decoder_fine_width``). ``--compare bf16``: fp32
+(the baseline) against bf16 autocast of the forward pass (``PoseTrainConfig.bf16``), at --input-size.
 
-    python benchmarks/pose_throughput.py [--compare layout|backbones] [--obj-id 1] [--iters 40] [--rounds 5]
+    python benchmarks/pose_throughput.py [--compare layout|backbones|bf16] [--obj-id 1] [--iters 40] [--rounds 5]
                                          [--threads N] [--input-size 64] [--device cpu]
 
 Ray-casts 256 labelled crops of the LM-O model (as pretraining does), then times whole
@@ -36,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--obj-id", type=int, default=1)
     ap.add_argument("--iters", type=int, default=40, help="training steps per round and layout")
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--compare", choices=("layout", "backbones"), default="layout")
+    ap.add_argument("--compare", choices=("layout", "backbones", "bf16"), default="layout")
     ap.add_argument("--input-size", type=int, default=64, help="--compare layout: the crop side")
     ap.add_argument("--threads", type=int, default=None, help="default: all cores")
     ap.add_argument("--device", default="cpu")
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
     from texpose.pose.run import load_objects
     from texpose.pose.synth import SynthConfig, synth_crops
     from texpose.pose.train import PoseTrainer
-    from texpose.runinfo import set_threads
+    from texpose.runinfo import autocast_ctx, set_threads
 
     threads = set_threads(args.threads)
     ds = BopDataset(args.dataset)
@@ -68,19 +69,21 @@ def main(argv=None) -> int:
                               "resnet, 128 px, finest decoder level 16 ch": ({"input_size": 128,
                                                                              "decoder_fine_width": 16}, True),
                               "efficientnet-lite0, 128 px": ({"input_size": 128, "backbone": "efficientnet-lite0"},
-                                                             True)}}[args.compare]
+                                                             True)},
+                "bf16": {"fp32 (default)": ({"input_size": S}, True), "bf16 autocast": ({"input_size": S}, True, True)},
+                }[args.compare]
     banks = {size: synth_crops(casters[0].mesh, 256, size, np.random.default_rng(0), SynthConfig(views="upper"),
                                syms=objs[0].syms, caster=casters[0], progress=False)
-             for size in sorted({m["input_size"] for m, _ in variants.values()})}
+             for size in sorted({v[0]["input_size"] for v in variants.values()})}
     xs = {size: torch.from_numpy(b.rgb[:32]).permute(0, 3, 1, 2).float().div(255).to(args.device)
           for size, b in banks.items()}
     train_rate = {k: [] for k in variants}
     infer_rate = {k: [] for k in variants}
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {}
-        for name, (mcfg, fused) in variants.items():
+        for name, (mcfg, fused, *bf16) in variants.items():
             cfg = PoseTrainConfig(obj_ids=[args.obj_id], device=args.device, seed=0, threads=args.threads,
-                                  model=PoseModelConfig(patch_pnp=True, **mcfg))
+                                  model=PoseModelConfig(patch_pnp=True, **mcfg), bf16=bool(bf16))
             tr = trainers[name] = PoseTrainer(cfg, objs, banks[mcfg["input_size"]], Path(tmp) / f"v{len(trainers)}",
                                               resume=False, progress=False)
             if not fused:
@@ -96,7 +99,7 @@ def main(argv=None) -> int:
                 train_rate[name].append(args.iters * tr.cfg.batch_size / (time.perf_counter() - t0))
                 tr.model.eval()
                 x = xs[tr.cfg.model.input_size]
-                with torch.inference_mode():
+                with torch.inference_mode(), autocast_ctx(args.device, tr.bf16):
                     tr.model(x)
                     t0 = time.perf_counter()
                     for _ in range(args.iters):

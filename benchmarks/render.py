@@ -2,7 +2,8 @@
 configuration of the same scenes, measured in the same run (ratios are what
 count on a shared machine), plus label accuracy against ray casting.
 
-Scenes (LM-O models from ../shared/data/lmo, HDRI world from the bpy wheel; --recipe another of blender_scenes/):
+Scenes (LM-O models from ../shared/data/lmo, HDRI world from the bpy wheel; --recipe another of
+texpose/render/blender_scenes/):
   crop128: one model (duck) at random views, a 128x128 zoomed crop per frame;
   scene640: the 8 LM-O models at the ground-truth poses of real images, 640x480.
 Configurations:
@@ -246,8 +247,8 @@ def main() -> int:
     ap.add_argument("--configs", default=";".join(QUALITY_CONFIGS),
                     help=f"--quality: semicolon-separated configurations of {list(QUALITY_CONFIGS)}")
     ap.add_argument("--only", default=None, help="one scene: crop128 or scene640")
-    ap.add_argument("--recipe", default="hdri", help="the scenes' recipe (blender_scenes/; plain: a composited "
-                    "background colour)")
+    ap.add_argument("--recipe", default="hdri", help="the scenes' recipe (texpose/render/blender_scenes/; plain: "
+                    "a composited background colour)")
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="texpose_bench_render_"))
     cores = len(os.sched_getaffinity(0))

@@ -10,9 +10,11 @@ Per object the loop (`texpose.pipeline.run_selfsup`) runs as:
 
   (a) synthetic-only: f_theta pretrained on Blender renders and ray-cast crops of the CAD model
       (eval/syn of (b));
-  (b) TexPose: predict -> learn texture -> bake -> render N' views -> fine-tune;
+  (b) TexPose: predict -> learn texture -> bake -> ray cast crops of the baked model -> fine-tune;
   (c) GT-fed loop: the same with the GT poses and masks of the train images (upper bound);
-  (d) pseudo-pose: render-and-compare refined predictions as labels of the real crops.
+  (d) pseudo-pose: render-and-compare refined predictions as labels of the real crops;
+  (a') the control: (a) fine-tuned as (b) is, on ray-cast crops of the CAD model instead of the baked texture
+       (what the fine-tuning gives without the texture).
 
 With ``--pose-model`` (one model of all the objects, `texpose train-pose` / benchmarks/pose_dataset.py)
 every object's (a) is that model restricted to the object, and no loop pretrains its own;
@@ -54,8 +56,8 @@ NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox*", 1
 PRESETS = {  # config overrides (texpose/pipeline/config.py)
     "tiny": {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_size": 16},
              "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
-             "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
-             "finetune": {"minutes": None, "iterations": 20}, "report": {"overlay_frames": 2},
+             "render": {"crop": {"size": 64}, "samples": 2},
+             "finetune": {"minutes": None, "iterations": 20, "textured_crops": 16}, "report": {"overlay_frames": 2},
              "pseudo": {"max_evals": 40},
              "detect": {"scenes": {"frames": 16, "objects_per_frame": 3, "render": {"samples": 2}},
                         "iterations": 30, "batch_size": 4}},
@@ -64,11 +66,11 @@ PRESETS = {  # config overrides (texpose/pipeline/config.py)
             "pose": {"num_synth": 4000, "model": {"input_size": 256, "backbone": "efficientnet-lite0"},
                      "iterations": 30000, "batch_size": 64},
             "texture": {"pretrain": {"iters": 20000}, "train": {"iters": 20000}}, "bake": {"resolution": 1024},
-            "render": {"device": "cuda", "frames": 2000, "cad_frames": 5000, "crop": {"size": 256}, "samples": 32,
-                       "denoise": "oidn"},
-            "finetune": {"iterations": 10000}},
+            "render": {"device": "cuda", "crop": {"size": 256}, "samples": 32, "denoise": "oidn"},
+            "finetune": {"iterations": 10000, "textured_crops": 4000}},
 }
-METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose"}
+METHODS = {"texpose": "(b) TexPose", "gt": "(c) GT-fed loop", "pseudo": "(d) pseudo-pose",
+           "cad": "(a') CAD fine-tune"}
 CAL = "_cal"  # suffix: the same model with its label-free depth factor (config depth_calibration)
 
 
@@ -105,6 +107,42 @@ def train_stats(out: Path) -> dict:
     return stats
 
 
+def texture_scores(ds, scene_id: int, obj_id: int, test_ims: list[int], models: dict[str, str]) -> dict:
+    """Masked PSNR (dB) of each model's colours (ray cast unlit at the GT poses: the CAD's, a baked texture's)
+    against the test photos, inside the object's visible mask (z-buffered from the scene's annotated models;
+    the benchvise, which has no model, is not masked out), over all test photos' pixels together."""
+    from texpose.data.gt_masks import compute_image_masks
+    from texpose.geometry.mesh import load_mesh
+    from texpose.geometry.raycast import MeshRaycaster
+
+    scene = ds.scene(scene_id)
+    casters = {}
+    pred = {name: [] for name in models}
+    real = []
+    for im in test_ims:
+        gts = scene.gt.get(im, [])
+        for g in gts:
+            if g.obj_id not in casters:
+                casters[g.obj_id] = MeshRaycaster(load_mesh(ds.model_path(g.obj_id)))
+        K, H, W = scene.camera(im).cam_K, ds.camera.height, ds.camera.width
+        res = compute_image_masks(casters, [g.obj_id for g in gts], [g.T_m2c for g in gts], K, H, W)
+        for g, r in zip(gts, res):
+            if g.obj_id != obj_id or not r.mask_visib.any():
+                continue
+            m = r.mask_visib
+            real.append(scene.rgb(im)[m].astype(np.float64) / 255.0)
+            for name, path in models.items():
+                key = ("model", path)
+                if key not in casters:
+                    casters[key] = MeshRaycaster(load_mesh(path))
+                pred[name].append(casters[key].render(g.T_m2c, K, H, W, with_color=True).color[m])
+    if not real:
+        return {}
+    t = np.concatenate(real)
+    return {name: float(10 * np.log10(1.0 / max(np.mean((np.concatenate(p) - t) ** 2), 1e-12)))
+            for name, p in pred.items()}
+
+
 def shared_detector(args, ds, obj_ids: list[int], overrides: dict, root: Path) -> str:
     """--detector, or one detector of all the objects (the loop's detect.* settings and overrides),
     trained once in ROOT/detector and given to every run."""
@@ -128,7 +166,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--obj-ids", default="1,5,9,12")
     ap.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
-    ap.add_argument("--methods", default="texpose,gt,pseudo", help="subset of texpose,gt,pseudo (texpose first)")
+    ap.add_argument("--methods", default="texpose,gt,pseudo,cad",
+                    help="subset of texpose,gt,pseudo,cad (texpose first; cad: (a) fine-tuned alike on crops of the "
+                         "CAD colours, the control of what the texture adds)")
     ap.add_argument("--max-images", type=int, default=None, help="use only the first N images showing the object")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
@@ -205,6 +245,12 @@ def main(argv=None) -> int:
                                                  for r in s["metrics"]["per_loop"]]
             rec["timings"][m] = {k: v["wall_s"] for k, v in s["timings"].items()}
             rec.setdefault("training", {})[m] = train_stats(out)
+        textures = {"cad": str(ds.model_path(oid))}
+        for m in ("texpose", "gt"):
+            baked = root / f"obj_{oid:06d}" / m / "loop1" / "texture" / f"obj_{oid:06d}" / f"obj_{oid:06d}.ply"
+            if m in methods and baked.is_file():
+                textures[m] = str(baked)
+        rec["texture_psnr_db"] = texture_scores(ds, 2, oid, test, textures)
         curves = {_label(k, "(a) synthetic-only"): (np.asarray(v["curve"][0]), np.asarray(v["curve"][1]))
                   for k, v in rec["methods"].items() if v.get("curve")}
         if curves:
@@ -284,9 +330,20 @@ def markdown(summary: dict, methods: list[str]) -> str:
         if paper:
             row += f" {PAPER_MEAN[0]:.1f} (8 obj) | {PAPER_MEAN[1]:.1f} | +{PAPER_MEAN[1] - PAPER_MEAN[0]:.1f} |"
         lines += [row, ""]
+    # the learned textures on the test photos at their GT poses
+    if any(rec.get("texture_psnr_db") for rec in summary["objects"].values()):
+        lines += ["**Texture on the test photos** (masked PSNR at the GT poses, dB: the CAD colours, the texture "
+                  "learned by (b) from its labels, by (c) from the GT poses)", "",
+                  "| object | CAD | (b) | (c) |", "|---|---|---|---|"]
+        for oid, rec in summary["objects"].items():
+            t = rec.get("texture_psnr_db", {})
+            lines.append(f"| {oid} {NAMES.get(int(oid), '')} | "
+                         + " | ".join(f"{t[k]:.2f}" if k in t else "-" for k in ("cad", "texpose", "gt")) + " |")
+        lines.append("")
     # where the errors are: rotation, and depth bias (z_pred / z_gt away from 1)
     for metric, title, fmt in (("median_re_deg", "median rotation error, deg", "{:.1f}"),
-                               ("median_z_ratio", "median z_pred / z_gt", "{:.3f}")):
+                               ("median_z_ratio", "median z_pred / z_gt", "{:.3f}"),
+                               ("median_depth_error", "median depth error |z_pred / z_gt - 1|", "{:.2%}")):
         hdr = "| object | " + " | ".join(head[c] for c in cols) + " |"
         lines += [f"**{title}**", "", hdr, "|" + "---|" * (len(cols) + 1)]
         for oid, rec in summary["objects"].items():

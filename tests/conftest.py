@@ -1,6 +1,7 @@
 """Shared fixtures: the real LM-O data (read-only, from ../shared) and small generated objects."""
 from __future__ import annotations
 
+import builtins
 import importlib.util
 import os
 from pathlib import Path
@@ -51,3 +52,53 @@ def load_script():
         return mod
 
     return load
+
+
+class RunsShell:
+    """Unpickling this runs ``touch MARKER`` (what a malicious checkpoint does)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+class RunsPython:
+    """Unpickling this runs Python code that creates MARKER."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return builtins.exec, (f"open({str(self.marker)!r}, 'w').close()",)
+
+
+#: checkpoint-shaped dicts of which one value runs code: (the other keys, the key of the payload)
+EVIL_SHAPES = {"python-in-checkpoint": ({"model": {}, "obj_ids": [1], "objects": []}, "model_config"),
+               "python-texture": ({"field": {}, "frame": {}}, "field_config")}
+
+
+def _write_evil(path: Path, marker: Path, how: str = "shell") -> Path:
+    """A malicious .pt at ``path`` whose unpickling creates ``marker``: a torch file of one object ("shell"), a
+    checkpoint-shaped dict with one such value (EVIL_SHAPES), or a plain pickle, not a torch zip ("raw-pickle")."""
+    import pickle
+
+    import torch
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if how == "shell":
+        torch.save(RunsShell(marker), path)
+    elif how in EVIL_SHAPES:
+        rest, key = EVIL_SHAPES[how]
+        torch.save({**rest, key: RunsPython(marker)}, path)
+    else:
+        with open(path, "wb") as f:
+            pickle.dump(RunsShell(marker), f, protocol=2)
+    return path
+
+
+@pytest.fixture
+def write_evil():
+    """_write_evil: the malicious checkpoints of the loaders' tests."""
+    return _write_evil

@@ -196,3 +196,39 @@ def test_pose_search_benchmark_sets_and_errors(load_script):
     e = ps.errors([T, G], [G, G])
     assert np.allclose(e, [[12.0, 5.0], [0.0, 0.0]], atol=1e-6)
     assert "within 10 deg  50.0 %" in ps.row("x", e, float(np.median(e[:, 0])))
+
+
+def test_texture_table_and_scores(bench, tmp_path, lmo_root):
+    """The texture row of the markdown, and texture_scores on LM-O photos: the CAD colours score above a copy of
+    the duck in one flat colour, and the same model under two names scores the same."""
+    import trimesh
+
+    from texpose.data.bop import BopDataset
+
+    summary = {"preset": "cpu", "threads": 2, "objects": {9: {
+        "train_images": 30, "test_images": 31, "timings": {}, "texture_psnr_db": {"cad": 12.5, "texpose": 14.25},
+        "methods": {"syn": {"metrics": _m(0.1, 20.0, 1.0)}, "texpose": {"metrics": _m(0.2, 15.0, 1.0)}}}}}
+    md = bench.markdown(summary, ["texpose"])
+    assert "| 9 duck | 12.50 | 14.25 | - |" in md.splitlines()
+    ds = BopDataset(lmo_root)
+    tm = trimesh.load(lmo_root / "models" / "obj_000009.ply", process=False)
+    grey = tmp_path / "grey.ply"
+    trimesh.Trimesh(tm.vertices, tm.faces, process=False,
+                    vertex_colors=np.tile([90, 90, 90, 255], (len(tm.vertices), 1)).astype(np.uint8)).export(grey)
+    _, test = bench.split_images(ds, 2, 9)
+    cad = str(lmo_root / "models" / "obj_000009.ply")
+    s = bench.texture_scores(ds, 2, 9, test[:3], {"cad": cad, "again": cad, "grey": str(grey)})
+    assert s["cad"] == s["again"] and s["cad"] > s["grey"] + 1.0 and 5.0 < s["grey"] < s["cad"] < 30.0, s
+
+
+def test_pose_search_benchmark_reads_a_loops_own_labels(load_script, tmp_path, lmo_root):
+    """--run on a loop's OUT (benchmarks/selfsup.py's): its labels, and the dataset and scene of its run_info."""
+    ps = load_script("benchmarks/pose_search.py")
+    run = tmp_path / "obj_000009" / "texpose"
+    (run / "loop1" / "labels").mkdir(parents=True)
+    (run / "run_info_selfsup.json").write_text(json.dumps({"config": {"dataset": str(lmo_root), "scene_id": 2,
+                                                                       "split": "test"}}))
+    labels, ds, scene = ps.run_labels(run)
+    assert labels == run / "loop1" / "labels" and ds.root == lmo_root and 9 in {g.obj_id for g in scene.gt[3]}
+    with pytest.raises(SystemExit, match="no labels"):
+        ps.run_labels(tmp_path / "empty")

@@ -12,8 +12,8 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "texpose"
 # data flows up this list: a module may import its own package and lower layers only, so that the
 # lower layers (geometry, data) stay usable without torch or Blender and no import cycle can form
-LAYERS = [("geometry",), ("data",), ("runinfo", "config"), ("render", "eval", "report"), ("texture", "pose"), ("bake",),
-          ("pipeline",), ("cli",)]
+LAYERS = [("geometry",), ("data",), ("runinfo", "config", "checkpoint"), ("render", "eval", "report"), ("texture", "pose"), ("bake",),
+          ("pipeline",), ("cli", "api")]
 RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}
 
 

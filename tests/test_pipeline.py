@@ -3,6 +3,7 @@ refinement, and end-to-end smoke runs of the real loop on LM-O at tiny sizes (1 
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 import importlib
 import importlib.util
 import json
@@ -24,7 +25,7 @@ TINY = {"pose": {"num_synth": 200, "minutes": None, "iterations": 60, "batch_siz
                  "augment": {"clutter_images": 4, "clutter_size": 32}},
         "texture": {"pretrain": {"iters": 20}, "train": {"iters": 30}}, "bake": {"resolution": 128},
         "render": {"frames": 4, "cad_frames": 4, "crop": {"size": 64}, "samples": 2},
-        "finetune": {"minutes": None, "iterations": 40}, "report": {"overlay_frames": 2},
+        "finetune": {"minutes": None, "iterations": 40, "textured_crops": 32}, "report": {"overlay_frames": 2},
         "pseudo": {"max_evals": 40}, "threads": 1, "progress": False, "eval": {"calibration_min_images": 2},
         "predict": {"boxes": "gt-jitter"}}
 TRAIN, TEST = [3, 8, 27, 36], [39, 41, 58, 61]
@@ -50,7 +51,7 @@ def test_config_types_defaults_and_id_files(tmp_path):
     assert cfg.pose.minutes == 7.5 and cfg.render.samples == 3 and cfg.render.backgrounds == str(tmp_path / "bg")
     # only the given keys of a stage change; the loop's presets of the others stay
     assert cfg.pose.num_synth == 3000 and cfg.pose.model.patch_pnp and cfg.render.crop.size == 128
-    assert cfg.pose.iterations == 3000
+    assert cfg.pose.iterations == 6000 and cfg.render.frames == 0 and cfg.finetune.textured_crops == 3000
     # --set on top of the file, dotted
     cfg = load_config(tmp_path / "c.yaml", {"render": {"samples": 64}, "texture": {"train": {"iters": 9}}})
     assert cfg.render.samples == 64 and cfg.texture.train.iters == 9 and cfg.texture.pretrain.iters == 600
@@ -80,8 +81,17 @@ def test_resolved_config_carries_the_run_settings(tmp_path):
     assert cfg.texture.pretrain.seed == cfg.texture.train.seed == 5
     ft = cfg.finetune_pose("ck.pt")
     assert ft.fine_tune and ft.lr == 1e-4 and ft.init_checkpoint == "ck.pt"
-    assert (ft.minutes, ft.iterations, ft.num_synth) == (None, 2000, cfg.pose.num_synth)  # iterations: no clock
-    assert (cfg.pose.minutes, cfg.pose.iterations) == (None, 3000)
+    # iterations, no clock; no CAD crops, and crops of the baked models when given (one per object)
+    assert (ft.minutes, ft.iterations, ft.num_synth, ft.textured_models) == (None, 2000, 0, [])
+    assert (cfg.pose.minutes, cfg.pose.iterations) == (None, 6000)
+    ft = cfg.finetune_pose("ck.pt", ["a.ply", "b.ply"])
+    assert ft.textured_models == ["a.ply", "b.ply"] and ft.num_textured == 3000
+    with_cad = replace(cfg, finetune=replace(cfg.finetune, synth_crops=None)).finetune_pose("ck.pt")
+    assert with_cad.num_synth == cfg.pose.num_synth == 3000
+    # a learned texture partly unlit when asked; the CAD colours of scheme cad always lit as in pretraining
+    em = replace(cfg, finetune=replace(cfg.finetune, textured_emission=(0.5, 1.0)))
+    assert em.finetune_pose("ck.pt", ["a.ply", "b.ply"]).textured_emission == (0.5, 1.0)
+    assert em.finetune_pose("ck.pt", ["a.ply", "b.ply"], learned=False).textured_emission == (0.0, 0.0)
     assert ft.batch_size == cfg.pose.batch_size and ft.views == cfg.pose.views == "upper"
 
 
@@ -128,6 +138,11 @@ def test_cli_set_takes_dotted_keys_and_rejects_bad_ones(tmp_path, capsys):
     ({"render": {"threads": 3}}, "render.threads: set by the run's top-level threads"),
     ({"pose": {"model": {"num_objects": 3}}}, "pose.model.num_objects: one head per object of pose_objects"),
     ({"texture_iters": 5}, "texture_iters is now texture.train.iters"),
+    ({"finetune": {"textured_crops": 0}}, "finetune.textured_crops and render.frames are both 0"),
+    ({"scheme": "cad", "finetune": {"textured_crops": 0}, "render": {"frames": 5}}, "scheme cad: fine-tunes on"),
+    ({"finetune": {"synth_crops": -1}}, "finetune.synth_crops: must be >= 0"),
+    ({"bake": {"resolution": 100000}}, r"bake.resolution: 100000 is outside 16 \.\. 16384 texels"),
+    ({"pose": {"textured_models": ["a.ply"]}}, "pose.textured_models: stage .5. fine-tunes on the baked models"),
 ])
 def test_config_errors_name_the_file_and_key(tmp_path, patch, msg):
     p = tmp_path / "bad.json"
@@ -307,7 +322,7 @@ def _check_outputs(out: Path, n_test_instances: int):
     # report.html: the metric table, the figures and the last loop's textured model, inside OUT
     doc = (out / "report.html").read_text()
     assert "<th>before</th><th>after</th><th>gain</th>" in doc and 'src="recall_add_s.png"' in doc
-    if m["scheme"] != "pseudo":
+    if m["scheme"] not in ("pseudo", "cad"):  # no texture learned
         glb = re.search(r'<model-viewer src="(report_models/obj_\d{6}\.glb)"', doc).group(1)
         assert (out / glb).is_file()
     t = json.loads((out / "timings.json").read_text())
@@ -397,6 +412,16 @@ def test_selfsup_end_to_end_tiny_then_every_stage_skipped(texpose_run, capsys, m
     assert (out / "loop1" / "texture" / "obj_000009" / "obj_000009.ply").is_file()
     rgb = sorted((out / "loop1" / "render" / "obj_000009" / "bop" / "train_pbr" / "000000" / "rgb").glob("*.png"))
     assert len(rgb) == TINY["render"]["frames"]
+    # (5) trained on ray-cast crops of the baked model (as many as asked, labelled as the CAD crops) and the renders
+    from texpose.pose.bank import CropBank
+    from texpose.pose.train import load_checkpoint
+
+    baked = str(out / "loop1" / "texture" / "obj_000009" / "obj_000009.ply")
+    ft_cfg = load_checkpoint(out / "loop1" / "finetune" / "checkpoint.pt")["config"]
+    assert ft_cfg["textured_models"] == [baked] and ft_cfg["num_textured"] == 32 and ft_cfg["num_synth"] == 0
+    assert ft_cfg["textured_emission"] == [0.0, 0.0]  # measured: lit as the CAD crops are (finetune.textured_emission)
+    (crops,) = (out / "loop1" / "finetune").glob("textured_crops_*.npz")
+    assert len(CropBank.load(crops)) == 32
     for st in stages:  # run info next to every stage's outputs
         assert list((out / st).glob("run_info_*.json")), st
     # labels: predictions only (the CSV holds train images only)
@@ -497,6 +522,29 @@ def test_selfsup_pseudo_scheme_tiny_two_loops(texpose_run, tmp_path):
     # the pseudo-labelled real crops: scene_gt of the pseudo poses, predicted masks
     sd = Path(cfg.out) / "loop1" / "finetune" / "data" / "pseudo" / "000002"
     assert sorted(int(k) for k in json.loads((sd / "scene_gt.json").read_text())) == sorted(TRAIN)
+
+
+@pytest.mark.slow
+def test_selfsup_cad_scheme_fine_tunes_alike_on_crops_of_the_cad_model(texpose_run, tmp_path):
+    """scheme cad, the control of (b): no labels, no texture; the same fine-tuning on crops of the CAD model."""
+    from texpose.pipeline import run_selfsup
+    from texpose.pose.train import load_checkpoint
+
+    _, out0, _ = texpose_run
+    cfg = config_from_dict(_base(tmp_path, scheme="cad", pose_model=str(out0 / "pretrain" / "checkpoint.pt"),
+                                 **TINY))
+    s = run_selfsup(cfg)
+    assert s["ran"] == ["pretrain", "loop1/finetune", "eval/syn", "eval/selfsup", "report"]
+    out = Path(cfg.out)
+    ft = load_checkpoint(out / "loop1" / "finetune" / "checkpoint.pt")["config"]
+    ft0 = load_checkpoint(out0 / "loop1" / "finetune" / "checkpoint.pt")["config"]
+    assert ft["textured_models"] == [str(LMO / "models" / "obj_000009.ply")]
+    assert ft["textured_emission"] == [0.0, 0.0]  # the CAD colours lit as in pretraining, whatever the setting
+    # everything else of the fine-tuning is (b)'s
+    own = ("textured_models", "textured_emission", "init_checkpoint")
+    assert {k: v for k, v in ft.items() if k not in own} == {k: v for k, v in ft0.items() if k not in own}
+    m, _ = _check_outputs(out, n_test_instances=4)
+    assert m["scheme"] == "cad" and m["loops_detail"][0]["labels"].startswith("none")
 
 
 @pytest.mark.slow

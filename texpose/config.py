@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -31,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from .data.io import DataError, parse_id_list
+from .data.io import DataError, parse_id_list, read_id_file
 
 #: dataclass field metadata key: ``field(default=math.inf, metadata={ALLOW_NON_FINITE: True})`` lets
 #: a config key take NaN / inf (no key needs it today)
@@ -167,10 +168,8 @@ def coerce(hint, v, key: str, ctx: "_Ctx"):
         return _build(hint, v, f"{key}.", ctx)
     if origin is list:
         (item,) = args or (Any,)
-        if item is int and isinstance(v, str):  # id lists: "3,8,17" or a file of ids
-            p = Path(v).expanduser()
-            p = p if p.is_absolute() or ctx.base is None else ctx.base / p
-            return parse_id_list(str(p) if p.is_file() else v)
+        if item is int and isinstance(v, str):  # id lists: "3,8,17", "@FILE" or FILE: a file of ids
+            return _config_id_list(v, key, ctx)
         if not isinstance(v, (list, tuple)):
             raise TypeError("expected a list")
         return [coerce(item, x, f"{key}[{i}]", ctx) for i, x in enumerate(v)]
@@ -190,6 +189,22 @@ def coerce(hint, v, key: str, ctx: "_Ctx"):
             raise TypeError("expected a mapping")
         return dict(v)
     return _atom(hint, v)
+
+
+def _config_id_list(v: str, key: str, ctx: "_Ctx") -> list[int]:
+    """An id list of a config file: "3,8,17", or a file of ids (relative to the config's folder) named
+    "@FILE" or, as config files always could, FILE; an empty string is an empty list."""
+    name = v[1:] if v.startswith("@") else v
+    p = Path(name).expanduser()
+    p = p if p.is_absolute() or ctx.base is None else ctx.base / p
+    try:
+        is_file = p.is_file()
+    except OSError:  # a long id list is no valid file name (ENAMETOOLONG)
+        is_file = False
+    what = f"{ctx.where}: {key}"
+    if v.startswith("@") or is_file:
+        return read_id_file(p, what)
+    return parse_id_list(v, what) if v.replace(",", " ").split() else []
 
 
 def _finite(v) -> bool:
@@ -358,6 +373,16 @@ def derive_seed(seed: int, *key: str | int) -> int:
 
 
 # ---------------------------------------------------------------- command lines
+BF16_CHOICES = {"auto": None, "on": True, "off": False}  # --bf16 -> the configs' bf16 (None: auto)
+
+
+def add_bf16_option(p, what: str, default: str) -> None:
+    """``--bf16 auto|on|off``: bf16 autocast of ``what`` (the configs' ``bf16``, :data:`BF16_CHOICES`)."""
+    p.add_argument("--bf16", default=default, choices=list(BF16_CHOICES),
+                   help=f"bf16 autocast of {what} (default {default}); auto: where bf16 runs natively (a CPU with "
+                   "AVX512-BF16 or AMX, a CUDA GPU with bf16); elsewhere it is emulated and slower than fp32")
+
+
 # subcommands whose --out is a file (a JSON to write); every other --out is a folder
 OUT_IS_FILE = ("detect", "eval", "eval-detections")
 
@@ -414,6 +439,28 @@ def os_error_message(e: OSError, given: list[tuple[str, str]]) -> str:
         rank, option, value, n = best
         return f"{option} {value}: {reason}" + ("" if rank[0] == 0 else f" ({n})")
     return f"{names[-1]}: {reason}" if names else reason
+
+
+def is_disk_full(e: OSError) -> bool:
+    """Whether ``e`` is a write that found no room (the disk full, the quota used up)."""
+    return e.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+def kept_note(out: str | None, then: str = "rerun") -> str:
+    """What an interrupted or failed run leaves: every output is written whole or not at all."""
+    where = f"in {out}" if out else "in its output folder"
+    return (f"the finished outputs and checkpoints {where} were kept (no file is left half-written); {then} the "
+            f"same command to resume")
+
+
+def disk_full_message(e: OSError, given: list[tuple[str, str]], out: str | None) -> str:
+    """One line for a write that ran out of disk space: the file, the problem, what was kept."""
+    return f"{os_error_message(e, given)}; {kept_note(out, 'free some space and rerun')}"
+
+
+def interrupted_message(out: str | None) -> str:
+    """One line for Ctrl-C."""
+    return f"interrupted; {kept_note(out)}"
 
 
 def hidden_alias(p: argparse.ArgumentParser, old: str, new: str, **kw) -> None:

@@ -127,3 +127,52 @@ def check_device(device: str) -> str:
         raise DeviceError(f"device {device!r}: torch {torch.__version__} sees no CUDA device (a CPU build of torch "
                           f"or no GPU on this machine); use --device cpu (and the cpu preset)")
     return device
+
+
+#: what Cycles' CUDA and OptiX devices need on the machine: the NVIDIA driver (Linux; /dev/dxg: WSL's GPU)
+NVIDIA_DRIVER_PATHS = ("/proc/driver/nvidia/version", "/dev/nvidiactl", "/dev/dxg")
+
+
+def check_render_device(device: str, option: str = "--device") -> str:
+    """``device`` for Blender (Cycles: cpu, cuda, optix) if it can be on this machine, else a DeviceError at
+    once, before any render: cuda and optix need the NVIDIA driver. (Which GPUs Cycles sees, each worker
+    checks when it starts.)"""
+    if device == "cpu":
+        return device
+    if device not in ("cuda", "optix"):
+        raise DeviceError(f"{option} {device!r}: Blender renders on 'cpu', 'cuda' or 'optix'")
+    if not any(os.path.exists(p) for p in NVIDIA_DRIVER_PATHS):
+        raise DeviceError(f"{option} {device}: this machine has no NVIDIA GPU driver (none of "
+                          f"{', '.join(NVIDIA_DRIVER_PATHS)}), which Cycles' {device.upper()} device needs; "
+                          f"use {option} cpu")
+    return device
+
+
+def bf16_fast(device) -> bool:
+    """Whether bf16 matmuls run natively here: a CUDA GPU with bf16, or a CPU with AVX512-BF16
+    or AMX. Elsewhere oneDNN emulates them, and autocast is slower than fp32 (an AVX512 Xeon
+    without either: 2.6x slower per texture-learner step, benchmarks/texture_throughput.py)."""
+    import torch
+
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if dev.type != "cpu":
+        return False
+    return any(getattr(torch.cpu, f, lambda: False)() for f in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+
+
+def resolve_bf16(flag: bool | None, device) -> bool:
+    """``None`` (auto): bf16 autocast where :func:`bf16_fast`; True / False as given."""
+    return bf16_fast(device) if flag is None else bool(flag)
+
+
+def autocast_ctx(device, enabled: bool):
+    """bf16 autocast (CPU with AVX512-BF16 / AMX, CUDA) or nothing."""
+    import contextlib
+
+    import torch
+
+    if not enabled:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)

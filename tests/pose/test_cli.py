@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from texpose.cli import main
 from texpose.data.bop import BopDataset
@@ -153,3 +154,23 @@ def test_train_pose_clutter_and_glossy_flags_reach_the_config():
     own = recipe_from_args(ap.parse_args(base + ["--augment", "mild", "--clutter", "--backgrounds", "photos"]), [9],
                            (550.0, 1250.0))
     assert own.augment.background_dir == "photos" and own.augment.backgrounds == "procedural"
+
+
+def test_train_pose_textured_models_and_bf16_reach_the_config(tmp_path, monkeypatch):
+    import argparse
+
+    from texpose.data.io import DataError
+    from texpose.pose.cli import add_pose_parsers, recipe_from_args
+
+    monkeypatch.chdir(tmp_path)  # paths the user gives are relative to the current folder
+    ap = argparse.ArgumentParser()
+    add_pose_parsers(ap.add_subparsers(dest="cmd"))
+    base = ["train-pose", "--dataset", "D", "--obj-ids", "9,5", "--out", "O"]
+    cfg = recipe_from_args(ap.parse_args(base), [9, 5], (550.0, 1250.0))
+    assert cfg.textured_models == [] and cfg.bf16 is False
+    cfg = recipe_from_args(ap.parse_args(base + ["--textured-models", "a.ply,sub/b.ply", "--textured-crops", "50",
+                                                 "--bf16", "auto"]), [9, 5], (550.0, 1250.0))
+    assert cfg.textured_models == [str(tmp_path / "a.ply"), str(tmp_path / "sub" / "b.ply")]
+    assert cfg.num_textured == 50 and cfg.bf16 is None
+    with pytest.raises(DataError, match=r"--textured-models: one mesh per object of --obj-ids \[9, 5\], got 1"):
+        recipe_from_args(ap.parse_args(base + ["--textured-models", "a.ply"]), [9, 5], (550.0, 1250.0))

@@ -126,3 +126,27 @@ def test_weight_init_follows_the_seed(textured_mesh, tmp_path):
     assert torch.equal(torch.random.get_rng_state(), state)
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_bf16_autocast_trains_in_bf16_with_fp32_losses(textured_mesh, tmp_path):
+    """bf16: the forward pass runs in bf16 (its outputs, before the fp32 losses, are bf16), the step's losses
+    stay close to fp32's from the same weights and batch, and run_info records the setting."""
+    import json
+
+    import torch
+
+    bank = synth_crops(textured_mesh, 8, 32, np.random.default_rng(0), tiny_synth_config(), progress=False)
+    obj = ObjectModel.from_mesh(1, textured_mesh)
+    dtypes, losses = {}, {}
+    for flag in (False, True):
+        cfg = PoseTrainConfig(obj_ids=[1], model=PoseModelConfig(input_size=32, patch_pnp=True, amodal_mask=True),
+                              batch_size=4, iterations=1, threads=1, bf16=flag)
+        tr = PoseTrainer(cfg, [obj], bank, tmp_path / str(flag), resume=False, progress=False)
+        hook = tr.model.register_forward_hook(lambda m, i, o, f=flag: dtypes.__setitem__(f, o["xyz"].dtype))
+        losses[flag] = tr.step()
+        hook.remove()
+        tr.train()
+        assert json.loads((tmp_path / str(flag) / "run_info_train_pose.json").read_text())["bf16"] is flag
+    assert dtypes == {False: torch.float32, True: torch.bfloat16}
+    for k in ("mask", "xyz", "rot", "site"):
+        assert abs(losses[True][k] - losses[False][k]) <= 0.05 * abs(losses[False][k]) + 1e-3, (k, losses)

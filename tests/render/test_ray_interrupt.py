@@ -34,15 +34,18 @@ def test_ctrl_c_cancels_the_tasks_and_leaves_only_complete_frames(tiny_job, lmo_
     job_file.write_text(json.dumps(d))
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # nothing of another instance
     env.update(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0")
+    # SIGINT back to its default in the driver: a test run started in the background (a shell's `make test &`)
+    # ignores SIGINT, children inherit that, and Python then installs no KeyboardInterrupt handler (the driver
+    # finished every frame with exit 0 in such runs, sessions 29 and 31)
     p = subprocess.Popen([sys.executable, "-m", "texpose.cli", "render", str(job_file), "--executor", "ray",
-                          "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                          "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     out = Path(d["out_dir"])
     t0 = time.time()
     while not list(out.glob("train_pbr/*/.done/*.json")) and time.time() - t0 < 240 and p.poll() is None:
         time.sleep(0.1)
     ended_by_itself = p.poll() is not None
-    # Ctrl-C, pressed again every 3 s until the driver stops (its clean-up takes under a second): under the
-    # suite's load in CI a first SIGINT was swallowed while the driver waited in Ray (it finished the job, exit 0)
+    # Ctrl-C, pressed again every 3 s until the driver stops (its clean-up takes under a second)
     t1 = time.time()
     while p.poll() is None and time.time() - t1 < 60:
         p.send_signal(signal.SIGINT)

@@ -32,6 +32,29 @@ class BakeError(RuntimeError):
     """The field or the coverage gave unusable values."""
 
 
+#: atlas sides (texels) a bake accepts: below 16 no chart holds a texel; above 16384 the supersampled
+#: texel grid and the field's queries need tens of GiB (100000: a 149 GiB array)
+MIN_RESOLUTION, MAX_RESOLUTION = 16, 16384
+
+
+def resolution_problem(res) -> str | None:
+    """Why ``res`` is no atlas side (None: it is one)."""
+    if isinstance(res, bool) or not isinstance(res, (int, np.integer)):
+        return f"{res!r} is not an integer number of texels"
+    if not MIN_RESOLUTION <= res <= MAX_RESOLUTION:
+        return f"{res} is outside {MIN_RESOLUTION} .. {MAX_RESOLUTION} texels"
+    return None
+
+
+def check_resolution(res, where: str = "resolution") -> int:
+    """``res`` if it is an atlas side a bake accepts, else a :class:`BakeError` saying the limits."""
+    why = resolution_problem(res)
+    if why is not None:
+        raise BakeError(f"{where}: {why} (the atlas side; leave it unset to take it from the training images' "
+                        f"pixel footprint)")
+    return int(res)
+
+
 def check_not_blank(atlas: np.ndarray, where: Path) -> None:
     """A baked atlas that is all one colour (black, usually) means the field learned nothing."""
     a = np.asarray(atlas, dtype=np.float32) / (255.0 if atlas.dtype == np.uint8 else 1.0)
@@ -203,6 +226,8 @@ def bake_texture(mesh: Mesh, query: RadianceQuery, cfg: BakeConfig | None = None
         raise ValueError(f"BakeConfig.unseen must be 'cad' or 'nearest', not {cfg.unseen!r}")
     if cfg.supersample_mode not in ("full", "edges"):
         raise ValueError(f"BakeConfig.supersample_mode must be 'full' or 'edges', not {cfg.supersample_mode!r}")
+    if cfg.resolution is not None:  # before any work
+        check_resolution(cfg.resolution, "bake resolution")
     if coverage is None and views:
         coverage = list(views)
     t = {}

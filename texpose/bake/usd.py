@@ -10,11 +10,11 @@ UVs are USD's convention as ours (v = 0 at the bottom row). Writes are atomic.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ..data.io import atomic_path
 
 METERS_PER_UNIT = 0.001
 
@@ -67,24 +67,17 @@ def export_usd(tm, usda: str | Path, texture_name: str, usdz: str | Path | None 
 
     usda = Path(usda)
     stage = _stage(tm, usda.stem, texture_name)
-    fd, tmp = tempfile.mkstemp(prefix=f".{usda.stem}.", suffix=".usda", dir=usda.parent)
-    os.close(fd)
-    try:
-        stage.GetRootLayer().Export(tmp)
-        os.replace(tmp, usda)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with atomic_path(usda) as tmp:  # the mode of every other output (0666 less the umask), a full disk named
+        if not stage.GetRootLayer().Export(str(tmp)):
+            raise RuntimeError(f"{usda}: usd-core could not write the layer")
     out = [usda]
     if usdz is not None:
         usdz = Path(usdz)
         if not (usda.parent / texture_name).is_file():
             raise FileNotFoundError(f"{usda.parent / texture_name}: the texture of {usda.name} is missing")
-        tmpz = usdz.parent / f".{usdz.stem}.tmp.usdz"
-        try:
+        with atomic_path(usdz) as tmpz:
+            tmpz.unlink()  # usd-core makes the package itself
             if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(usda)), str(tmpz)):
                 raise RuntimeError(f"{usdz}: usd-core could not package {usda}")
-            os.replace(tmpz, usdz)
-        finally:
-            tmpz.unlink(missing_ok=True)
         out.append(usdz)
     return out

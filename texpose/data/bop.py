@@ -272,13 +272,17 @@ def read_targets(path: str | Path) -> list[Target]:
 
 # ---------------------------------------------------------------- datasets
 class BopScene:
-    """One scene folder. Image ids come from scene_camera.json."""
+    """One scene folder. Image ids come from scene_camera.json. Its photos must have the size of the
+    dataset's camera.json (``camera_path``; default ``DATASET/camera.json`` of ``DATASET/SPLIT/SCENE``,
+    where there is one): a photo of another size raises :class:`DataError` naming it."""
 
-    def __init__(self, path: str | Path, scene_id: int | None = None):
+    def __init__(self, path: str | Path, scene_id: int | None = None, camera_path: str | Path | None = None):
         self.path = Path(path)
         if not self.path.is_dir():
             raise DataError(f"{self.path}: scene folder not found")
         self.scene_id = int(self.path.name) if scene_id is None else scene_id
+        self.camera_path = Path(camera_path) if camera_path is not None else self.path.parent.parent / "camera.json"
+        self._size: tuple[int, int] | None | bool = False  # (width, height) of camera.json, read when needed
         self.cameras = read_scene_camera(self.path / "scene_camera.json")
         gt_p, info_p = self.path / "scene_gt.json", self.path / "scene_gt_info.json"
         self._gt_path = gt_p
@@ -318,9 +322,29 @@ class BopScene:
     def rgb_path(self, im_id: int) -> Path:
         return self._find(("rgb", "gray"), f"{im_id:06d}")
 
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        """(width, height) of the dataset's camera.json, None without one."""
+        if self._size is False:
+            self._size = None
+            if self.camera_path.is_file():
+                cam = read_camera(self.camera_path)
+                self._size = (cam.width, cam.height)
+        return self._size
+
+    def check_size(self, path: Path, img: np.ndarray) -> np.ndarray:
+        """``img`` (read from ``path``) if it has camera.json's size, else a :class:`DataError` naming both:
+        the intrinsics (cam_K) are of that size, and every stage would learn from the wrong pixels."""
+        size = self.image_size
+        if size is not None and (img.shape[1], img.shape[0]) != size:
+            raise DataError(f"{path}: {img.shape[1]} x {img.shape[0]} pixels, the dataset's camera.json says "
+                            f"{size[0]} x {size[1]} ({self.camera_path}), the size the intrinsics are for")
+        return img
+
     def rgb(self, im_id: int) -> np.ndarray:
-        """(H, W, 3) uint8 RGB (grey datasets are expanded)."""
-        return read_rgb(self.rgb_path(im_id))
+        """(H, W, 3) uint8 RGB (grey datasets are expanded); of camera.json's size, else a DataError."""
+        p = self.rgb_path(im_id)
+        return self.check_size(p, read_rgb(p))
 
     def has_depth(self, im_id: int) -> bool:
         try:
@@ -331,7 +355,8 @@ class BopScene:
 
     def depth_mm(self, im_id: int) -> np.ndarray:
         """(H, W) float64 depth in mm (0 = invalid)."""
-        d = read_image(self._find(("depth",), f"{im_id:06d}"))
+        p = self._find(("depth",), f"{im_id:06d}")
+        d = self.check_size(p, read_image(p))
         return d.astype(np.float64) * self.camera(im_id).depth_scale
 
     def mask(self, im_id: int, gt_idx: int, visib: bool = True) -> np.ndarray:
@@ -360,7 +385,7 @@ class BopDataset:
         return p
 
     def scene(self, scene_id: int, split: str = "test") -> BopScene:
-        return BopScene(self.root / split / f"{scene_id:06d}", scene_id)
+        return BopScene(self.root / split / f"{scene_id:06d}", scene_id, self.root / "camera.json")
 
     def scene_ids(self, split: str = "test") -> list[int]:
         d = self.root / split

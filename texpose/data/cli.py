@@ -13,7 +13,7 @@ def add_gt_masks_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", dest="scene_id", type=int, help=argparse.SUPPRESS)  # the earlier spelling
     p.add_argument("--split", default="test")
     p.add_argument("--out", help="output scene folder (default: the scene folder itself)")
-    p.add_argument("--images", help="image ids ('3,8' or a file); default: all")
+    p.add_argument("--images", help="image ids ('3,8' or @FILE, a file of them); default: all")
     p.set_defaults(func=run_gt_masks)
 
 
@@ -26,7 +26,7 @@ def run_gt_masks(args) -> int:
         raise DataError("texpose gt-masks: --scene-id is required")
     ds = BopDataset(args.dataset)
     scene = ds.scene(args.scene_id, args.split)
-    infos = compute_scene_masks(ds, scene, args.out, im_ids=parse_id_list(args.images))
+    infos = compute_scene_masks(ds, scene, args.out, im_ids=parse_id_list(args.images, "--images"))
     print(f"wrote masks of {sum(len(v) for v in infos.values())} instances in {len(infos)} images "
           f"to {args.out or scene.path}")
     return 0

@@ -16,7 +16,7 @@ from tqdm import tqdm
 from ..geometry.mesh import load_mesh
 from ..geometry.raycast import MeshRaycaster, raycast_scene
 from .bop import BopDataset, BopScene, GTInfo, write_scene_gt_info
-from .io import write_image
+from .io import DataError, write_image
 
 
 def bbox_from_mask(mask: np.ndarray) -> list[int]:
@@ -82,11 +82,17 @@ def compute_scene_masks(dataset: BopDataset, scene: BopScene, out_dir: str | Pat
     """
     out_dir = Path(out_dir) if out_dir is not None else scene.path
     if dataset.camera is None:
-        raise ValueError(f"{dataset.root / 'camera.json'}: needed for the image size")
+        raise DataError(f"{dataset.root / 'camera.json'}: file not found (needed for the image size)")
     H, W = dataset.camera.height, dataset.camera.width
     casters: dict[int, MeshRaycaster] = {}
     infos: dict[int, list[GTInfo]] = {}
     ids = im_ids if im_ids is not None else sorted(scene.gt)
+    missing = [im for im in ids if im not in scene.gt]
+    if missing:  # before any work, not a KeyError half-way
+        have = sorted(scene.gt)
+        span = f"{len(have)} images, ids {have[0]}..{have[-1]}" if have else "no images"
+        raise DataError(f"{scene.path / 'scene_gt.json'}: no image {', '.join(map(str, missing[:10]))}"
+                        f"{' ...' if len(missing) > 10 else ''} (asked for by --images); the scene has {span}")
     for im in tqdm(ids, desc=f"masks scene {scene.scene_id}", disable=not progress):
         gts = scene.gt[im]
         for g in gts:

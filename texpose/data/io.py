@@ -1,6 +1,7 @@
 """File I/O with clear errors and atomic writes (no half-written file on a crash)."""
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
@@ -16,21 +17,43 @@ class DataError(ValueError):
     """Input data is missing or malformed; the message names the file and the problem."""
 
 
-def parse_id_list(text: str | None) -> list[int] | None:
-    """'3,8,17' or a file with ids (commas/whitespace/newlines) -> [3, 8, 17]."""
+def parse_id_list(text: str | None, what: str = "id list") -> list[int] | None:
+    """'3,8,17' -> [3, 8, 17]; '@FILE' -> the ids in FILE (commas/whitespace/newlines). A bare value is
+    always ids, never a file (``--images 8`` is image 8 even where a file ``8`` exists). ``what`` names the
+    argument in errors (e.g. "--images"); an empty list is an error."""
     if text is None:
         return None
-    p = Path(text)
-    try:
-        is_file = p.is_file()
-    except OSError:  # a long id list is no valid file name (ENAMETOOLONG)
-        is_file = False
-    if is_file:
-        text = p.read_text()
+    if text.startswith("@"):
+        return read_id_file(text[1:], what)
+    if not text.replace(",", " ").split():
+        raise DataError(f"{what} is empty" + (f" ({text!r})" if text else "")
+                        + ": give ids like '3,8,17' or @FILE for a file of them")
     try:
         return [int(x) for x in text.replace(",", " ").split()]
     except ValueError:
-        raise DataError(f"{text!r}: expected comma-separated integer ids or a file of them") from None
+        raise DataError(f"{what} {text!r}: expected comma-separated integer ids (or @FILE: a file of them)") from None
+
+
+def read_id_file(path: str | Path, what: str = "id list") -> list[int]:
+    """The ids in a file (commas, whitespace or newlines between them); a missing, unreadable, malformed
+    or empty file raises :class:`DataError` naming it."""
+    path = Path(path).expanduser()
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataError(f"{what} @{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{what} @{path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
+    ids = []
+    for x in text.replace(",", " ").split():
+        try:
+            ids.append(int(x))
+        except ValueError:
+            raise DataError(f"{what} @{path}: {x[:40]!r} is not an integer id (ids separated by commas, "
+                            f"spaces or newlines)") from None
+    if not ids:
+        raise DataError(f"{what} @{path}: the file holds no ids")
+    return ids
 
 
 def ensure_dir(path: str | Path) -> Path:
@@ -60,15 +83,51 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp)
     try:
-        yield tmp
-        # mkstemp makes 0600 files; give the result the usual umask-based mode
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        try:
+            yield tmp
+            os.chmod(tmp, default_file_mode())  # mkstemp makes 0600 files; the usual umask-based mode
+            os.replace(tmp, path)
+        except Exception as e:
+            full = disk_full_error(e, path)
+            if full is not None:  # torch.save, USD and others say so in their own words, or not at all
+                raise full from e
+            raise
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def default_file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` gives a new file: 0666 less the umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+#: errnos of a write that found no room: the disk full, or the user's quota used up
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def disk_full_error(e: BaseException, path: str | Path) -> OSError | None:
+    """An ``OSError(ENOSPC)`` naming ``path`` when the failed write ``e`` of ``path`` ran out of disk space,
+    else None. Writers report a full disk differently: an OSError without the file name (a plain write),
+    a RuntimeError without an errno (torch.save: "unexpected pos ..."), a pxr.Tf.ErrorException (USD);
+    so besides the errno and the message, a failure is taken for a full disk when the folder has (almost)
+    no free space left."""
+    if isinstance(e, DataError) or (isinstance(e, OSError) and e.errno not in NO_SPACE):
+        return None
+    full = isinstance(e, OSError) or "No space left on device" in str(e) or "Disk quota exceeded" in str(e)
+    if not full:
+        try:
+            st = os.statvfs(Path(path).parent)
+            free = (st.f_bfree if os.geteuid() == 0 else st.f_bavail) * st.f_frsize
+        except OSError:
+            return None
+        full = free < (1 << 20)
+    if not full:
+        return None
+    code = e.errno if isinstance(e, OSError) and e.errno in NO_SPACE else errno.ENOSPC
+    return OSError(code, os.strerror(code), str(path))
 
 
 def write_text(path: str | Path, text: str) -> None:

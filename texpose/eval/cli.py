@@ -20,7 +20,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--scene-id", type=int, action="append", help="scene id (repeatable); default: those in the CSV")
     hidden_alias(p, "--scene", "--scene-id", type=int, action="append")
-    p.add_argument("--images", help="image ids to evaluate: '3,8,17' or a file; default: all with GT")
+    p.add_argument("--images", help="image ids to evaluate: '3,8,17' or @FILE (a file of ids); default: all with GT")
     p.add_argument("--obj-ids", help="objects to evaluate; default: those in the CSV")
     p.add_argument("--symmetric", help="ids of symmetric objects (ADD-S), e.g. 10,11; default: models_info symmetries")
     p.add_argument("--bop19", action="store_true",
@@ -39,7 +39,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--detections", required=True, help="detections JSON (e.g. of texpose detect)")
     e.add_argument("--split", default="test")
     e.add_argument("--scene-id", type=int, action="append", help="scene id (repeatable); default: those detected")
-    e.add_argument("--images", help="image ids ('3,8,17' or a file); default: every target image (an image "
+    e.add_argument("--images", help="image ids ('3,8,17' or @FILE); default: every target image (an image "
                                     "without a detection of its object counts as missed)")
     e.add_argument("--obj-ids", help="objects; default: all with GT in the evaluated images")
     e.add_argument("--min-visib", type=float, default=0.1, help="GT instances less visible are ignored")
@@ -52,7 +52,7 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--split", default="test")
     o.add_argument("--scene-id", type=int, help="scene id (required)")
     hidden_alias(o, "--scene", "--scene-id", type=int)
-    o.add_argument("--images", help="image ids ('3,8' or a file); default: the first 6 in the CSV")
+    o.add_argument("--images", help="image ids ('3,8' or @FILE, a file of them); default: the first 6 in the CSV")
     o.add_argument("--obj-ids", help="objects to draw; default: all in the CSV")
     o.add_argument("--out", required=True, help="output folder (one PNG per image plus overlay_grid.png)")
     o.add_argument("--no-gt", action="store_true", help="draw only the estimates")
@@ -66,8 +66,8 @@ def run_eval_detections(args) -> int:
 
     ds = BopDataset(args.dataset)
     ev = evaluate_detections(read_detections(args.detections), ds, args.split, args.scene_id,
-                             parse_id_list(args.obj_ids), args.min_visib, parse_id_list(args.images),
-                             source=str(args.detections))
+                             parse_id_list(args.obj_ids, "--obj-ids"), args.min_visib,
+                             parse_id_list(args.images, "--images"), source=str(args.detections))
     print(detection_table(ev))
     if args.out:
         write_json(args.out, {**ev, "detections": str(args.detections), "dataset": str(args.dataset),
@@ -77,36 +77,25 @@ def run_eval_detections(args) -> int:
 
 
 def run_eval(args) -> int:
-    from ..data.results import read_results
-    from .evaluate import EvalConfig, evaluate
+    """``texpose eval``: the config of the command line through :func:`~texpose.eval.api.evaluate_results`, the
+    function the Python API calls ``texpose.evaluate_results``."""
+    from . import api
+    from .evaluate import EvalConfig
 
-    ds = BopDataset(args.dataset)
-    ests = read_results(args.results)
-    cfg = EvalConfig(split=args.split, scene_ids=args.scene_id, im_ids=parse_id_list(args.images),
-                     obj_ids=parse_id_list(args.obj_ids), symmetric=parse_id_list(args.symmetric), bop19=args.bop19)
-    rep = evaluate(ds, ests, cfg, source=str(args.results))  # a file where nothing can be scored fails here
-    print(rep.table())
-    extra = {}
-    if args.bop19:
-        from ..data.results import check_bop19_results
-
-        problems = check_bop19_results(args.results)
-        extra["results_check"] = {"bop19_accepted": not problems, "problems": problems}
-        for p in problems:
+    cfg = EvalConfig(split=args.split, scene_ids=args.scene_id, im_ids=parse_id_list(args.images, "--images"),
+                     obj_ids=parse_id_list(args.obj_ids, "--obj-ids"),
+                     symmetric=parse_id_list(args.symmetric, "--symmetric"), bop19=args.bop19)
+    res = api.evaluate_results(args.dataset, args.results, cfg, out=args.out, curves=args.curves)
+    print(res.table())
+    check = res.metrics.get("results_check")
+    if check is not None:
+        for p in check["problems"]:
             print(f"warning: {p}")
-        if not problems:
+        if check["bop19_accepted"]:
             print(f"{args.results}: a valid BOP'19 results file")
-    if args.out:
-        from ..runinfo import to_jsonable, versions
-
-        write_json(args.out, {**rep.to_json(), **extra, "config": to_jsonable(cfg), "results": str(args.results),
-                              "dataset": str(args.dataset), "versions": versions()})
-        print(f"wrote {args.out}")
-    if args.curves:
-        from .plots import plot_recall_curves
-
-        plot_recall_curves({f"obj {k}": v for k, v in rep.curves.items()}, args.curves)
-        print(f"wrote {args.curves}")
+    for path in (args.out, args.curves):
+        if path:
+            print(f"wrote {path}")
     return 0
 
 
@@ -121,10 +110,10 @@ def run_overlay(args) -> int:
     ds = BopDataset(args.dataset)
     scene = ds.scene(args.scene_id, args.split)
     ests = [e for e in read_results(args.results) if e.scene_id == args.scene_id]
-    objs = parse_id_list(args.obj_ids)
+    objs = parse_id_list(args.obj_ids, "--obj-ids")
     if objs is not None:
         ests = [e for e in ests if e.obj_id in objs]
-    ims = parse_id_list(args.images) or sorted({e.im_id for e in ests})[:6]
+    ims = parse_id_list(args.images, "--images") or sorted({e.im_id for e in ests})[:6]
     if not ims:
         raise DataError(f"{args.results}: no estimates for scene {args.scene_id}")
     casters: dict[int, MeshRaycaster] = {}

@@ -31,8 +31,8 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--scene-id", type=int, help="(dataset) the scene of the images")
     s.add_argument("--split", default="test")
     s.add_argument("--obj-ids", help="(dataset) objects, e.g. 1,5,9")
-    s.add_argument("--train-images", help="(dataset) unlabelled train image ids '3,8,17' or a file of them")
-    s.add_argument("--test-images", help="(dataset) test image ids or a file of them (evaluation only)")
+    s.add_argument("--train-images", help="(dataset) unlabelled train image ids '3,8,17' or @FILE, a file of them")
+    s.add_argument("--test-images", help="(dataset) test image ids or @FILE, a file of them (evaluation only)")
     s.add_argument("--out", help="output folder (needed with --dataset; the demo's default: runs/selfsup_demo)")
     s.add_argument("--objects", type=int, choices=(1, 2), default=None,
                    help="(demo) 1: the blob (default); 2: and a bent capsule")
@@ -51,7 +51,8 @@ def add_pipeline_parsers(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--loops", type=int, default=1, help="repeats of stages 2-5 from the last fine-tuned model")
     s.add_argument("--scheme", choices=SCHEMES, default="texpose",
                    help="texpose (default); pseudo: pseudo-pose self-training baseline (render-and-compare "
-                        "refined predictions as labels of the real crops); gt: GT poses + masks (upper bound)")
+                        "refined predictions as labels of the real crops); gt: GT poses + masks (upper bound); cad: "
+                        "the control, the same fine-tuning on crops of the CAD colours (no labels, no texture)")
     s.add_argument("--device", default="cpu", help="cpu or cuda")
     s.add_argument("--threads", type=int, default=None,
                    help="CPU threads per process (default 1; the demo, one process: every core)")
@@ -102,9 +103,12 @@ def run_selfsup_cli(args) -> int:
         raise ConfigError(f"--dataset needs {', '.join('--' + m.replace('_', '-') for m in missing)}")
     if args.objects is not None:
         raise ConfigError("--objects is the demo's (texpose selfsup without --dataset); with a dataset use --obj-ids")
-    d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split, "obj_ids": args.obj_ids,
-         "train_images": args.train_images, "test_images": args.test_images, "out": args.out,
-         "pose_model": args.pose_model, "pose_objects": args.pose_objects, "models_dir": args.models_dir,
+    d = {"dataset": args.dataset, "scene_id": args.scene_id, "split": args.split,
+         "obj_ids": parse_id_list(args.obj_ids, "--obj-ids"),  # bare values are ids; @FILE: a file of them
+         "train_images": parse_id_list(args.train_images, "--train-images"),
+         "test_images": parse_id_list(args.test_images, "--test-images"), "out": args.out,
+         "pose_model": args.pose_model, "pose_objects": parse_id_list(args.pose_objects, "--pose-objects"),
+         "models_dir": args.models_dir,
          "detector": args.detector,
          "predict": {"boxes": args.boxes or default_of(PredictConfig, "boxes")},
          "loops": args.loops, "scheme": args.scheme, "device": args.device,
@@ -200,11 +204,14 @@ def add_bake_arguments(ap: argparse.ArgumentParser) -> None:
     d.add_argument("--poses", help="initial poses: BOP scene_gt-style JSON or a BOP results CSV (the highest "
                                    "score per image is used). Default: the scene's scene_gt.json (ground truth)")
     d.add_argument("--masks", help="folder of visible masks ({im:06d}_{k:06d}.png as mask_visib/, or "
-                                   "{im:06d}.png). Default: the CAD silhouette at each initial pose")
-    d.add_argument("--images", help="image ids to learn from: '3,8,17' or a file of ids. Default: all with a pose")
+                                   "{im:06d}.png). Default: the visible masks z-buffered from every object of the pose "
+                                   "source (scene_gt.json, or a --poses JSON/CSV holding the other objects too); else "
+                                   "the CAD silhouette at each initial pose")
+    d.add_argument("--images", help="image ids to learn from: '3,8,17' or @FILE, a file of ids. Default: all with "
+                                    "a pose")
     d.add_argument("--field", help="a trained texture checkpoint (texture.pt) to bake instead of training")
-    d.add_argument("--resolution", type=int, help="atlas side in texels. Default: from the training images' "
-                                                 "pixel footprint (demo: 512)")
+    d.add_argument("--resolution", type=int, help="atlas side in texels, 16 .. 16384. Default: from the training "
+                                                 "images' pixel footprint (demo: 512)")
     d.add_argument("--glb-frame", choices=GLB_FRAMES, default="gltf",
                    help="the GLB's frame: gltf (metres, +Y up, as glTF viewers and Blender expect) or bop (mm, "
                         "the BOP model frame)")
@@ -238,27 +245,31 @@ def learn_bake_config(a: argparse.Namespace, base):
     """``base`` (a LearnBakeConfig) with the command line's training and bake options."""
     from ..texture.cli import apply_texture_arguments
 
-    bake = replace(base.bake, resolution=a.resolution) if a.resolution else base.bake
+    bake = replace(base.bake, resolution=a.resolution) if a.resolution is not None else base.bake
     bake = replace(bake, glb_frame=getattr(a, "glb_frame", bake.glb_frame))
     return replace(base, texture=apply_texture_arguments(a, base.texture), bake=bake, view_dirs=a.view_dirs, radiance=a.radiance, device=a.device,
                    seed=a.seed, resume=not a.no_resume)
 
 
 def run_bake(a: argparse.Namespace) -> int:
-    from ..runinfo import set_threads
+    from ..bake.bake import resolution_problem
 
+    if a.resolution is not None and resolution_problem(a.resolution):  # before any photo, training or array
+        raise ConfigError(f"--resolution {a.resolution}: {resolution_problem(a.resolution)} (the atlas side; leave "
+                          f"--resolution out to take it from the training images' pixel footprint)")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    set_threads(a.threads)
     return _bake_demo(a) if a.dataset is None else _bake_dataset(a)
 
 
 def _bake_demo(a: argparse.Namespace) -> int:
-    from .demo import DemoConfig, run_demo
+    """``texpose bake`` without --dataset: the demo's config through :func:`texpose.pipeline.api.bake_texture`."""
+    from . import api
+    from .demo import DemoConfig
 
     base = DemoConfig()
     cfg = replace(base, out=a.out or base.out, seed=a.seed, render_device=a.render_device,
                   learn=learn_bake_config(a, base.learn))
-    rep = run_demo(cfg)
+    rep = api.bake_texture(cfg, threads=a.threads).metrics
     p = rep["psnr_db"]
     print(f"\nheld-out views, PSNR inside the object (dB):\n"
           f"  against the true texture: CAD {p['cad_vs_true_texture']:.2f} -> learned "
@@ -276,15 +287,17 @@ def _bake_demo(a: argparse.Namespace) -> int:
 
 
 def _bake_dataset(a: argparse.Namespace) -> int:
-    from .learn_bake import BakeInputs, LearnBakeConfig, run_learn_bake
+    """``texpose bake --dataset``: its inputs and config through :func:`texpose.pipeline.api.bake_texture`."""
+    from . import api
+    from .learn_bake import BakeInputs, LearnBakeConfig
 
     missing = [n for n in ("scene_id", "obj_id") if getattr(a, n) is None]
     if missing:
         raise ConfigError(f"--dataset needs {', '.join('--' + m.replace('_', '-') for m in missing)}")
     inp = BakeInputs(dataset=a.dataset, scene_id=a.scene_id, obj_id=a.obj_id, split=a.split,
                      out=a.out or f"runs/bake_{a.obj_id:06d}", poses=a.poses, masks=a.masks,
-                     images=parse_id_list(a.images), field=a.field, masks_from_poses=a.masks_from_poses)
-    rep = run_learn_bake(inp, learn_bake_config(a, LearnBakeConfig())).report
+                     images=parse_id_list(a.images, "--images"), field=a.field, masks_from_poses=a.masks_from_poses)
+    rep = api.bake_texture(inp, learn_bake_config(a, LearnBakeConfig()), threads=a.threads).metrics
     p = rep["psnr_train_views_db"]
     print(f"\nPSNR inside the masks of the training crops: CAD {p['cad']:.2f} dB, learned (baked) "
           f"{p['baked']:.2f} dB\nwrote {inp.out}: {', '.join(Path(f[0]).name for f in rep['files'].values())}")

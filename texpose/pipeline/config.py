@@ -29,13 +29,14 @@ larger ones:
 key                          CPU default  larger settings for a GPU (``device: cuda``)
 ===========================  ===========  ================================================
 pose.num_synth               3000         4000 ray-cast crops per object (256 px: 0.5 GB each)
-render.cad_frames            1000         5000 Blender renders of the CAD model (its own colours)
+render.cad_frames            0            Blender renders of the CAD model for pretraining (its own colours)
 pose.model.input_size/width  64 / 32      128 / 64 (or 256 / 64, GDR-Net's crop)
-pose.iterations              3000         30000 (``pose.minutes`` sets a wall-clock budget instead)
+pose.iterations              6000         30000 (``pose.minutes`` sets a wall-clock budget instead)
 texture.pretrain.iters       600          50000 (official E_pre)
 texture.train.iters          600          20000-138000 (official duck: ~138k)
 bake.resolution              512          1024
-render.frames (N')           1000         2000 (the official code: 1869 novel views)
+finetune.textured_crops      3000         4000 ray-cast crops of the baked model per object (N')
+render.frames                0            2000 Blender renders of it besides (the official code: 1869 views)
 render.crop.size             128          256
 render.samples               8            32 with ``render.denoise: oidn``
 render.occluders             [0, 2]       primitives in front of the object per render
@@ -52,7 +53,7 @@ import dataclasses
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..bake.bake import EXPORT_FORMATS, BakeConfig
+from ..bake.bake import EXPORT_FORMATS, BakeConfig, resolution_problem
 from ..bake.export import GLB_FRAMES
 from ..config import ConfigError, default_of, expand_dotted, from_dict, load_mapping, merge
 from ..pose.config import PoseTrainConfig, pose_recipe
@@ -62,7 +63,7 @@ from ..render.spec import CropSpec, JobError, JobSpec, ObjectSpec, PoseSource, R
 from ..texture.config import LearnConfig, PretrainConfig, TextureConfig
 from .refine import RefineConfig
 
-SCHEMES = ("texpose", "pseudo", "gt")
+SCHEMES = ("texpose", "pseudo", "gt", "cad")
 BOXES = ("detector", "gt-jitter")
 POSE_MODES = ("pnp", "head", "hybrid")
 RENDER_POSES = ("refined", "labels")
@@ -100,10 +101,13 @@ class RenderStageConfig(RenderSettings):
     (``render.samples``, ``render.denoise``, ``render.device``, ...)."""
 
     coords: bool = False                  # the loop reads no xyz / NOCS maps
-    frames: int = 1000                    # N' views of the baked model per object and loop
-    cad_frames: int = 1000                # views of the CAD model per object, for pretraining (0: none)
+    # (4) N' Blender views of the baked model per object and loop, beside the ray-cast crops of it
+    # (finetune.textured_crops); 0: none, the default, so that (b)'s data is (a)'s but for the texture
+    frames: int = 0
+    cad_frames: int = 0                   # Blender views of the CAD model per object for pretraining (0: none, the
+                                          # CPU recipe trains on ray-cast crops alone)
     crop: CropSpec = field(default_factory=_loop_crops)  # zoomed crops of pad_scale x the projected box
-    recipe: str = "hdri"                  # hdri | images | room | plain | black (blender_scenes/)
+    recipe: str = "hdri"                  # hdri | images | room | plain | black (texpose/render/blender_scenes/)
     backgrounds: str | None = None        # folder of photos (recipe 'images', room textures)
     occluders: tuple[int, int] = (0, 2)   # random primitives in front of the object per frame (LM-O occlusion)
     emission: tuple[float, float] = (0.5, 1.0)  # share of the baked texture shown unlit (it holds real shading)
@@ -125,8 +129,16 @@ class FinetuneConfig:
     statistics and these budgets."""
 
     minutes: float | None = None          # a wall-clock budget instead of iterations
-    iterations: int = 2000                # 8-15 min on 2 cores
-    synth_crops: int | None = None        # ray-cast CAD crops per object mixed in; None: pose.num_synth (reused)
+    iterations: int = 2000                # 5-15 min on 2 cores
+    # ray-cast crops of the baked model per object, drawn as the pretraining's CAD crops are (the recipe's light,
+    # highlights, colour jitter, clutter and augmentation; pose.*): (b) differs from (a) in the texture alone
+    textured_crops: int = 3000
+    # the share of the baked texture shown unlit in those crops, U(lo, hi) (render.emission is Blender's alike): the
+    # texture holds the photos' light, and lit again it is darker than the photos. On the LM-O duck (0.5, 1.0)
+    # sharpened rotations (13.1 -> 12.8 deg, proj-2D 52.5 -> 55.7 %) but raised the depth error (1.50 -> 1.81 %):
+    # ADD(-S) 29.5 -> 19.7 %, AR 62.3 -> 60.7 (docs/experiments.md, 2026-12-25), so it is off by default
+    textured_emission: tuple[float, float] = (0.0, 0.0)
+    synth_crops: int | None = 0           # ray-cast CAD crops per object mixed in; None: pose.num_synth (reused)
     cad_renders: bool = False             # texpose, gt: also mix in the pretraining renders of the CAD model
 
 
@@ -146,8 +158,9 @@ class ReportConfig:
 def _loop_pose() -> PoseTrainConfig:
     """The loop's estimator: texpose train-pose's CPU recipe (:func:`~texpose.pose.config.pose_recipe`:
     the Patch-PnP head, 3000 ray-cast crops from the upper hemisphere) for one object's run, so
-    3000 iterations (12-23 min on 2 cores at 70-139 crops/s)."""
-    return replace(pose_recipe("cpu"), iterations=3000)
+    6000 iterations (the duck alone at 6000: 24.6 % ADD(-S) on LM-O's photos, benchmarks/pose_heldout.py;
+    13-45 min on 2 cores at 70-250 crops/s). The budget is iterations, so results do not depend on the machine."""
+    return replace(pose_recipe("cpu"), iterations=6000)
 
 
 def _loop_texture() -> LearnConfig:
@@ -167,7 +180,8 @@ class SelfSupConfig:
     out: str
     split: str = "test"
     # method and run
-    scheme: str = "texpose"              # texpose | pseudo (pseudo-pose self-training) | gt (upper bound)
+    scheme: str = "texpose"              # texpose | pseudo (pseudo-pose self-training) | gt (upper bound) |
+                                         # cad (control: the same fine-tuning with the CAD colours as the texture)
     loops: int = 1                       # repeats of stages 2-5, each from the last fine-tuned model
     pose_model: str | None = None        # skip pretraining: a train-pose checkpoint that knows these objects
                                          # (one of more objects, e.g. of the whole dataset, is restricted to them)
@@ -207,16 +221,23 @@ class SelfSupConfig:
         c.render = replace(c.render, threads=c.threads or 0)
         return c.validate()
 
-    def finetune_pose(self, init_checkpoint: str) -> PoseTrainConfig:
-        """(5)'s training config: the pretraining's, with the fine-tuning budgets, from ``init_checkpoint``."""
+    def finetune_pose(self, init_checkpoint: str, textured_models: list[str] | None = None,
+                      learned: bool = True) -> PoseTrainConfig:
+        """(5)'s training config: the pretraining's, with the fine-tuning budgets, from ``init_checkpoint``, on
+        ``finetune.textured_crops`` ray-cast crops of each of ``textured_models`` (one per object: the baked ones,
+        ``learned``: shown partly unlit, finetune.textured_emission; else lit as the CAD crops are)."""
         from ..pose.config import fine_tune_config
 
         ft = self.finetune
         n = self.pose.num_synth if ft.synth_crops is None else ft.synth_crops
+        tex = list(textured_models or []) if ft.textured_crops > 0 else []
         # the run's objects (stage (1) restricts a model of more); no scene renders: the loop's
         # fine-tuning mixes its renders with the ray-cast crops only
         return fine_tune_config(replace(self.pose, obj_ids=list(self.obj_ids), minutes=ft.minutes,
-                                        iterations=ft.iterations, num_synth=n,
+                                        iterations=ft.iterations, num_synth=n, textured_models=tex,
+                                        num_textured=ft.textured_crops if tex else self.pose.num_textured,
+                                        textured_emission=tuple(ft.textured_emission) if tex and learned
+                                        else self.pose.textured_emission,
                                         model=replace(self.pose.model, num_objects=len(self.obj_ids)),
                                         scenes=replace(self.pose.scenes, frames=0)), init_checkpoint)
 
@@ -263,11 +284,29 @@ def _errors(c: SelfSupConfig) -> list[str]:
         errs.append(f"pose_objects: duplicates in {c.pose_objects}")
     if c.pose_model is None and c.pose.num_synth < 1:
         errs.append("pose.num_synth: must be >= 1 to pretrain (or give pose_model)")
+    if c.eval.calibration_min_images < 1:
+        errs.append(f"eval.calibration_min_images: must be >= 1, got {c.eval.calibration_min_images}")
+    return errs + _render_errors(c) + _texture_errors(c.texture) + _bake_errors(c.bake)
+
+
+def _render_errors(c: SelfSupConfig) -> list[str]:
+    """What stages (1), (4) and (5) check of their Blender jobs and training views."""
+    errs = []
     r = c.render
     if r.cad_frames < 0:
         errs.append(f"render.cad_frames: must be >= 0, got {r.cad_frames}")
-    if r.frames < 1 and c.scheme != "pseudo":
-        errs.append(f"render.frames: must be >= 1, got {r.frames}")
+    if r.frames < 0 or c.finetune.textured_crops < 0:
+        errs.append(f"render.frames and finetune.textured_crops: must be >= 0, got {r.frames}, "
+                    f"{c.finetune.textured_crops}")
+    elif c.scheme in ("texpose", "gt") and r.frames + c.finetune.textured_crops < 1:
+        errs.append("finetune.textured_crops and render.frames are both 0: stage (5) would fine-tune on no "
+                    "view of the learned texture")
+    if c.scheme == "cad" and c.finetune.textured_crops < 1:
+        errs.append("scheme cad: fine-tunes on ray-cast crops of the CAD model, finetune.textured_crops must be >= 1")
+    if not 0.0 <= c.finetune.textured_emission[0] <= c.finetune.textured_emission[1] <= 1.0:
+        errs.append(f"finetune.textured_emission: need 0 <= lo <= hi <= 1, got {list(c.finetune.textured_emission)}")
+    if c.finetune.synth_crops is not None and c.finetune.synth_crops < 0:
+        errs.append(f"finetune.synth_crops: must be >= 0 (or null: pose.num_synth), got {c.finetune.synth_crops}")
     if not 0 <= r.occluders[0] <= r.occluders[1] <= 8:
         errs.append(f"render.occluders: need 0 <= lo <= hi <= 8, got {list(r.occluders)}")
     if not 0.0 <= r.emission[0] <= r.emission[1] <= 1.0:
@@ -281,9 +320,7 @@ def _errors(c: SelfSupConfig) -> list[str]:
         for line in str(e).splitlines()[1:]:
             msg = line.strip()[2:].replace("recipe.name", "recipe").replace("recipe.images", "backgrounds")
             errs.append(msg if msg.startswith("render.") else f"render.{msg}")
-    if c.eval.calibration_min_images < 1:
-        errs.append(f"eval.calibration_min_images: must be >= 1, got {c.eval.calibration_min_images}")
-    return errs + _texture_errors(c.texture) + _bake_errors(c.bake)
+    return errs
 
 
 def _texture_errors(t: LearnConfig) -> list[str]:
@@ -315,8 +352,8 @@ def _bake_errors(b: BakeConfig) -> list[str]:
         errs.append(f"bake.formats: the loop needs 'ply' (the baked BOP model it renders), got {list(b.formats)}")
     if b.glb_frame not in GLB_FRAMES:
         errs.append(f"bake.glb_frame: {b.glb_frame!r} not in {', '.join(GLB_FRAMES)}")
-    if b.resolution is not None and b.resolution < 1:
-        errs.append(f"bake.resolution: must be >= 1 (or null: from the views), got {b.resolution}")
+    if b.resolution is not None and (why := resolution_problem(b.resolution)):  # the bake's own limits, hours earlier
+        errs.append(f"bake.resolution: {why} (or null: from the views)")
     if b.supersample < 1:
         errs.append(f"bake.supersample: must be >= 1, got {b.supersample}")
     if b.padding < 0:
@@ -331,6 +368,9 @@ RUN_OWNED = {
     "pose.model.num_objects": "one head per object of pose_objects (or obj_ids)",
     "pose.fine_tune": "fine-tuning is stage (5): finetune.*",
     "pose.init_checkpoint": "the pretrained model is pose_model (or stage (1)'s)",
+    "pose.textured_models": "stage (5) fine-tunes on the baked models: finetune.textured_crops",
+    "pose.num_textured": "stage (5)'s: finetune.textured_crops",
+    "pose.textured_emission": "stage (5)'s: finetune.textured_emission",
     **{f"detect.{k}": f"set by the run's top-level {k}" for k in ("device", "seed", "threads")},
     "detect.obj_ids": "set by the run's top-level pose_objects (or obj_ids)",
     "detect.model.num_classes": "one heat map per object of pose_objects (or obj_ids)",

@@ -7,6 +7,13 @@ checkpoint) -> UV atlas -> OBJ/MTL/PNG, GLB, BOP PLY, vertex-coloured PLY, model
 report.json and previews. Ground-truth poses are never read unless the user passes no
 ``poses`` at all, in which case the scene's scene_gt.json *is* the pose source and the report
 says so.
+
+Masks (:func:`default_masks`): the user's ``masks`` when given; else, where the pose source holds
+other objects of the same images (every other instance of a scene_gt-style JSON, the best estimate of
+each other object of a results CSV), the target's visible mask, z-buffered from every known object at
+those poses (what ``texpose gt-masks`` computes), so that what stands in front of the object is not
+learned as its texture; else the CAD silhouette at each pose, and the report says that occluders may
+then be learned as texture.
 """
 from __future__ import annotations
 
@@ -42,7 +49,8 @@ class BakeInputs:
     out: str
     split: str = "test"
     poses: str | None = None            # scene_gt-style JSON or results CSV; None: the scene's GT
-    masks: str | None = None            # folder of mask_visib-style PNGs; None: CAD silhouettes
+    masks: str | None = None            # folder of mask_visib-style PNGs; None: visible masks z-buffered
+                                        # from the other objects of the pose source, else CAD silhouettes
     images: list[int] | None = None     # None: every image with a pose
     field: str | None = None            # bake this trained texture.pt instead of learning
     masks_from_poses: bool = False      # the given masks came from the initial poses (z-buffers): they
@@ -96,11 +104,132 @@ def _load_masks(inp: BakeInputs, im_ids: list[int], index: dict[int, int]) -> di
     return masks
 
 
+SILHOUETTE_WARNING = ("masks: the CAD silhouette at each pose; whatever stands in front of the object in a photo "
+                      "is learned as its texture: give --masks (texpose gt-masks) or the other objects' poses "
+                      "(a scene_gt-style --poses, or a results CSV, holding every object of the images)")
+
+
+@dataclass
+class MaskSource:
+    """Where the training masks came from (report.json's ``masks``, ``mask_source``, ...)."""
+
+    kind: str                           # 'given', 'visible' or 'CAD silhouette'
+    what: str                           # report.json's "masks"
+    other_obj_ids: list[int] = dataclasses.field(default_factory=list)
+    views_occluded: int = 0             # views where a known object hides part of the target
+    hidden_fraction: float = 0.0        # mean share of the target's silhouette they hide, over the views
+    hidden: dict[int, float] = dataclasses.field(default_factory=dict)  # that share per image in view
+    warning: str | None = None
+    note: str | None = None
+
+    def report(self) -> dict:
+        return {"masks": self.what, "mask_source": self.kind, "mask_other_objects": len(self.other_obj_ids),
+                "mask_other_obj_ids": self.other_obj_ids, "mask_views_occluded": self.views_occluded,
+                "mask_hidden_fraction": self.hidden_fraction, "masks_warning": self.warning,
+                "masks_note": self.note}
+
+
+def other_poses(pose_src: str | Path, obj_id: int, scene_id: int, index: dict[int, int]
+                ) -> dict[int, list[tuple[int, np.ndarray]]]:
+    """The poses of the other objects of each image in the pose source: {im_id: [(obj_id, T_m2c)]}.
+
+    A scene_gt-style JSON: every instance but the target's (``index``: its position in the list, as
+    :func:`~texpose.texture.data.read_initial_poses` picked it; other instances of the same object
+    count). A results CSV: the highest-scoring estimate of each other object per image of the scene (the
+    target's other estimates are alternatives of one instance, not other objects)."""
+    from ..data.bop import read_scene_gt
+    from ..data.results import read_results
+
+    path = Path(pose_src)
+    out: dict[int, list[tuple[int, np.ndarray]]] = {}
+    if path.suffix.lower() == ".json":
+        for im, lst in read_scene_gt(path).items():
+            out[im] = [(g.obj_id, g.T_m2c) for k, g in enumerate(lst) if k != index.get(im)]
+    else:
+        best: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
+        for e in read_results(path):
+            if e.obj_id == obj_id or e.scene_id != scene_id:
+                continue
+            key = (e.im_id, e.obj_id)
+            if key not in best or e.score > best[key][0]:
+                best[key] = (e.score, e.T_m2c)
+        for (im, oid), (_, T) in sorted(best.items()):
+            out.setdefault(im, []).append((oid, T))
+    return {im: v for im, v in out.items() if v}
+
+
+def visible_masks(dataset: BopDataset, scene, obj_id: int, poses: dict[int, np.ndarray],
+                  others: dict[int, list[tuple[int, np.ndarray]]], im_ids: list[int]
+                  ) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+    """The target's visible mask per image, z-buffered from it and the other known objects at their poses
+    (:func:`texpose.data.gt_masks.compute_image_masks`, a ray caster per model of the dataset's models/),
+    and the share of its silhouette the others hide per image where it is in view."""
+    from tqdm import tqdm
+
+    from ..data.gt_masks import compute_image_masks
+
+    casters: dict[int, MeshRaycaster] = {}
+
+    def caster(oid: int) -> MeshRaycaster:
+        if oid not in casters:
+            casters[oid] = MeshRaycaster(load_mesh(dataset.model_path(oid)))
+        return casters[oid]
+
+    masks, hidden = {}, {}
+    for im in tqdm(im_ids, desc="visible masks", leave=False):
+        H, W = scene.rgb(im).shape[:2]
+        oth = others.get(im, [])
+        ids = [obj_id] + [o for o, _ in oth]
+        for o in ids:
+            caster(o)
+        r = compute_image_masks(casters, ids, [poses[im]] + [T for _, T in oth], scene.camera(im).cam_K, H, W)[0]
+        masks[im] = r.mask_visib
+        n_all = int(r.mask.sum())
+        if n_all:  # out of view: no share (TextureDataset.from_bop skips the image)
+            hidden[im] = float(1.0 - r.mask_visib.sum() / n_all)
+    return masks, hidden
+
+
+def default_masks(inp: BakeInputs, dataset: BopDataset, scene, pose_src: str, poses: dict[int, np.ndarray],
+                  index: dict[int, int], im_ids: list[int]) -> tuple[dict[int, np.ndarray] | None, MaskSource]:
+    """The training masks where the user gave none: the visible masks z-buffered from every object of the pose
+    source where it holds others of these images, else None (the CAD silhouettes), and what the report says."""
+    others = {im: v for im, v in other_poses(pose_src, inp.obj_id, inp.scene_id, index).items() if im in im_ids}
+    if not others:
+        log.warning("%s holds no other object of these images: %s", pose_src, SILHOUETTE_WARNING)
+        return None, MaskSource("CAD silhouette", "CAD silhouette at the initial pose", warning=SILHOUETTE_WARNING)
+    no_model = sorted({o for v in others.values() for o, _ in v
+                       if not (dataset.models_dir / f"obj_{o:06d}.ply").is_file()})
+    if no_model:
+        log.warning("%s: no model of the objects %s in %s: they are left out of the visible masks", pose_src,
+                    no_model, dataset.models_dir)
+        others = {im: w for im, v in others.items() if (w := [(o, T) for o, T in v if o not in no_model])}
+    if not others:
+        log.warning("%s holds no other object of these images with a model: %s", pose_src, SILHOUETTE_WARNING)
+        return None, MaskSource("CAD silhouette", "CAD silhouette at the initial pose", warning=SILHOUETTE_WARNING,
+                                note=f"objects without a model in {dataset.models_dir}: {no_model}")
+    oids = sorted({o for v in others.values() for o, _ in v})
+    log.info("masks: the visible masks of object %d, z-buffered from the poses of %d other object(s) %s in %s",
+             inp.obj_id, len(oids), oids, pose_src)
+    masks, hidden = visible_masks(dataset, scene, inp.obj_id, poses, others, im_ids)
+    occl = [im for im, h in hidden.items() if h > 0]
+    src = MaskSource(
+        "visible", f"visible: z-buffered from {len(oids) + 1} known objects (object {inp.obj_id} and the other "
+                   f"objects {oids} at their poses in {pose_src})", oids, len(occl),
+        float(np.mean(list(hidden.values()))) if hidden else 0.0, hidden,
+        note=f"the masks leave out what the {len(oids)} other known object(s) hide ({len(occl)} of {len(im_ids)} "
+             f"views); an occluder whose pose is not in {Path(pose_src).name} is still learned as texture "
+             f"(--masks: masks from the photos)"
+             + (f"; objects without a model in {dataset.models_dir}, left out: {no_model}" if no_model else ""))
+    return masks, src
+
+
 def load_views(inp: BakeInputs, cfg: LearnBakeConfig):
-    """(TextureDataset, pose source) of the inputs; clear errors before any training."""
+    """(TextureDataset, pose source, MaskSource) of the inputs; clear errors before any training."""
     from ..texture.data import TextureDataset, read_initial_poses
 
-    scene = BopDataset(inp.dataset).scene(inp.scene_id, inp.split)
+    dataset = BopDataset(inp.dataset)
+    scene = dataset.scene(inp.scene_id, inp.split)
     pose_src = inp.poses
     if pose_src is None:
         pose_src = str(scene.path / "scene_gt.json")
@@ -112,7 +241,20 @@ def load_views(inp: BakeInputs, cfg: LearnBakeConfig):
         raise DataError(f"{pose_src}: no pose of object {inp.obj_id} for images {missing[:10]}")
     for im in im_ids:
         scene.rgb_path(im)  # a clear error for a missing image before any training
-    masks = _load_masks(inp, im_ids, index) if inp.masks else None
+    from_poses = inp.masks_from_poses
+    if inp.masks:
+        masks, src = _load_masks(inp, im_ids, index), MaskSource("given", inp.masks)
+    else:
+        masks, src = default_masks(inp, dataset, scene, pose_src, poses, index, im_ids)
+        from_poses = True  # z-buffered at the initial poses: they follow refined ones, as silhouettes do
+        if masks is not None:
+            for im in [im for im in im_ids if src.hidden.get(im) == 1.0]:
+                log.warning("image %d: object %d is hidden by the other objects at these poses: image skipped",
+                            im, inp.obj_id)
+                del masks[im]
+            if not masks:
+                raise DataError(f"{pose_src}: object {inp.obj_id} is hidden by the other objects in every image "
+                                f"at these poses")
     if masks is not None:
         im_ids = [im for im in im_ids if im in masks]
     try:
@@ -122,9 +264,9 @@ def load_views(inp: BakeInputs, cfg: LearnBakeConfig):
         if "no training views" not in str(e):  # from_bop skips (and logs) every out-of-view image
             raise
         raise DataError(f"{pose_src}: object {inp.obj_id} is out of view in every image at these poses") from None
-    if masks is not None and inp.masks_from_poses:
+    if masks is not None and from_poses:
         ds.masks_from_poses = True
-    return ds, pose_src
+    return ds, pose_src, src
 
 
 def train_field(inp: BakeInputs, cfg: LearnBakeConfig, ds, out: Path):
@@ -213,9 +355,10 @@ def run_learn_bake(inp: BakeInputs, cfg: LearnBakeConfig) -> LearnBakeResult:
     t_start = time.perf_counter()
     out = Path(inp.out)
     out.mkdir(parents=True, exist_ok=True)
-    ds, pose_src = load_views(inp, cfg)
+    ds, pose_src, mask_src = load_views(inp, cfg)
     write_run_info(out, "bake_texture", {"inputs": inp, "config": cfg}, cfg.seed,
-                   extra={"initial_poses": pose_src, "n_views": len(ds), "im_ids": [v.im_id for v in ds.views]})
+                   extra={"initial_poses": pose_src, "masks": mask_src.what, "n_views": len(ds),
+                          "im_ids": [v.im_id for v in ds.views]})
     t = [time.perf_counter()]
     field, refinement = train_field(inp, cfg, ds, out)
     t.append(time.perf_counter())
@@ -225,7 +368,7 @@ def run_learn_bake(inp: BakeInputs, cfg: LearnBakeConfig) -> LearnBakeResult:
     t.append(time.perf_counter())
     report = {
         "obj_id": inp.obj_id, "scene_id": inp.scene_id, "initial_poses": pose_src,
-        "masks": inp.masks or "CAD silhouette at the initial pose", "n_views": len(ds),
+        **mask_src.report(), "n_views": len(ds),
         "pose_refinement": _refinement_summary(refinement, out),
         "atlas_resolution": int(res.baked.textured.texture.shape[0]),
         "psnr_train_views_db": psnr,

@@ -15,8 +15,11 @@ OUT/
                                  place ground truth feeds training)
   loopK/pseudo/              (pseudo) render-and-compare refined poses (silhouette IoU vs predicted mask)
   loopK/texture/obj_KKKKKK/  (3) texture learned from the labels and baked (textured BOP PLY, OBJ, GLB)
-  loopK/render/obj_KKKKKK/   (4) N' Blender views of the baked model, poses matched to the labels (exact labels)
-  loopK/finetune/            (5) f_theta fine-tuned on them (pseudo: on the real crops with pseudo labels)
+  loopK/render/obj_KKKKKK/   (4) with render.frames > 0: N' Blender views of the baked model, poses matched to
+                                 the labels (exact labels)
+  loopK/finetune/            (5) f_theta fine-tuned on ray-cast crops of the baked model, drawn as (1)'s CAD
+                                 crops are (finetune.textured_crops), and (4)'s renders (pseudo: on the real
+                                 crops with pseudo labels; cad: on crops of the CAD model, the control)
   eval/syn, eval/selfsup/    (6) predictions on the test images before (1) and after (5), evaluated; with
                                  eval.depth_calibration also each model's label-free depth factor, fitted on
                                  its predictions on the train images (calibration.json), and the test
@@ -73,6 +76,12 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
     pre = S.pretrain(run, cad)
     model, loops, models = pre, [], []
     for L in range(1, cfg.loops + 1):
+        if cfg.scheme == "cad":  # the control: the same fine-tuning, the CAD colours as the texture
+            rec = {"loop": L, "labels": "none (scheme cad: the CAD model's colours)"}
+            model = S.finetune_on_renders(run, L, model, pre, {}, cad, S.cad_textures(run))
+            loops.append(rec)
+            models.append(model)
+            continue
         lab = S.labels(run, L, model, bx)                               # (2)
         rec = {"loop": L, "labels": lab.result["source"],
                "n_labels": {k: v["n"] for k, v in lab.result["per_object"].items()}}
@@ -87,7 +96,7 @@ def run_selfsup(cfg: SelfSupConfig) -> dict:
                 renders[oid] = S.textured_renders(run, L, oid, tex[oid], lab)  # (4)
             rec["texture"] = {str(o): t.result.get("psnr_train_views_db") for o, t in tex.items()}
             rec["texture_models"] = {str(o): t.result["model"] for o, t in tex.items()}
-            model = S.finetune_on_renders(run, L, model, pre, renders, cad)   # (5)
+            model = S.finetune_on_renders(run, L, model, pre, renders, cad, tex)   # (5)
         loops.append(rec)
         models.append(model)
     ev0, ev1 = S.evaluation(run, "syn", pre, bx), S.evaluation(run, "selfsup", model, bx)     # (6)

@@ -48,11 +48,19 @@ def bake_page(out: Path, report: dict) -> Path:
                               len(ref.get("dropped_im_ids", []))]]))
     tables.append(Table("bake", ["atlas", "views", "seconds"],
                         [[f"{report['atlas_resolution']}^2", report["n_views"], report["total_seconds"]]]))
+    if "mask_source" in report:  # where the training masks came from (learn_bake.MaskSource)
+        tables.append(Table("training masks", ["source", "other known objects", "views with a part hidden by them",
+                                               "mean share of the silhouette hidden"],
+                            [[report["mask_source"], report.get("mask_other_objects", 0),
+                              report.get("mask_views_occluded", 0), report.get("mask_hidden_fraction", 0.0)]],
+                            " ".join(x for x in (report["masks"], report.get("masks_note")) if x)))
+    warn = report.get("masks_warning")
     glb = f"obj_{oid:06d}.glb"
     page = Page(title=f"texpose bake: object {oid}", tables=tables, figures=_figures(out),
                 glb=glb if (out / glb).is_file() else None, poster=_poster(out), configs=_configs(out),
                 extra_json={"report.json": report},
-                summary=f"{report['n_views']} photos of object {oid} (initial poses: {report['initial_poses']}).")
+                summary=f"{report['n_views']} photos of object {oid} (initial poses: {report['initial_poses']})."
+                        + (f" Warning: {warn}." if warn else f" Masks: {report.get('masks')}."))
     return write_report(out, page)
 
 

@@ -15,7 +15,7 @@ from ..runinfo import config_key
 from .stages import Done, Run
 
 METRICS = ("add_s_recall", "proj2d_recall", "cm5deg5_recall", "auc_add_s", "ar")  # ar: BOP'19
-SCHEME_NAMES = {"texpose": "TexPose", "pseudo": "pseudo-pose", "gt": "GT-fed"}
+SCHEME_NAMES = {"texpose": "TexPose", "pseudo": "pseudo-pose", "gt": "GT-fed", "cad": "CAD fine-tune"}
 TOP_LEVEL = ("metrics.json", "results_syn.csv", "results_selfsup.csv", "results_syn_calibrated.csv",
              "results_selfsup_calibrated.csv", "recall_add_s.png")
 

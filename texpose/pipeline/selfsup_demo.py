@@ -103,7 +103,10 @@ class SelfSupDemoConfig:
     texture: LearnConfig = field(default_factory=_demo_texture)
     bake: BakeConfig = field(default_factory=lambda: BakeConfig(resolution=512))
     render: RenderStageConfig = field(default_factory=_demo_render)
-    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(iterations=600))
+    # on the Blender renders of (4) and the pretraining's CAD crops, as measured (the loop's default is
+    # ray-cast crops of the baked model alone: finetune.textured_crops)
+    finetune: FinetuneConfig = field(default_factory=lambda: FinetuneConfig(iterations=600, textured_crops=0,
+                                                                            synth_crops=None))
     # the labels' wide-reach search with the CAD colours (texpose.pose.search): the demo's estimator is ~17 deg
     # off on the training photos, beyond what the texture can be learned from (seed 0: 17.4 -> 7.1 deg median)
     search: PoseSearchConfig = field(default_factory=lambda: PoseSearchConfig(enabled=True))

@@ -183,6 +183,10 @@ def train(cfg: SelfSupConfig, ds: BopDataset, tc, d: Path, chunks: list[str], pr
         src = Path(pretrain.get("synth_cache") or "")
         if src.name == name and src.is_file() and not (d / name).exists():
             _link(src, d / name)
+    if pretrain and pretrain.get("synth_cache"):  # the clutter backgrounds too (keyed by their settings in the name)
+        for src in Path(pretrain["synth_cache"]).parent.glob("clutter_*.npz"):
+            if not (d / src.name).exists():
+                _link(src, d / src.name)
     ck = train_pose(tc, ds.root, d, data_root, split, scenes, resume=True, progress=cfg.progress)
     return {"checkpoint": str(ck), "synth_cache": str(next(d.glob("synth_crops_*.npz"), ""))}
 
@@ -438,9 +442,12 @@ def matched_poses(cfg: SelfSupConfig, oid: int, tex: Done, lab: Done) -> str:
     return lab.result["per_object"][str(oid)]["poses"]
 
 
-def textured_renders(run: Run, loop: int, oid: int, tex: Done, lab: Done) -> Done:
-    """(4) N' Blender views of the baked model, poses matched to the labels (exact labels)."""
+def textured_renders(run: Run, loop: int, oid: int, tex: Done, lab: Done) -> Done | None:
+    """(4) N' Blender views of the baked model, poses matched to the labels (exact labels); None with
+    render.frames 0 (the default: stage (5) ray casts the baked model itself)."""
     cfg, name = run.cfg, f"loop{loop}/render/obj_{oid:06d}"
+    if cfg.render.frames == 0:
+        return None
     job = render_job(cfg, run.ds, oid, tex.result["model"], matched_poses(cfg, oid, tex, lab), loop, run.dir(name))
     key = {**run.base, "job": config_key(job), "texture": tex.hash, "labels": lab.hash}
     return run.stage(name, key, lambda d: render(cfg, job))
@@ -466,13 +473,31 @@ def _render_dataset(chunks: list[str], data: Path) -> tuple[Path, list[int]]:
     return data, list(range(len(chunks)))
 
 
-def finetune_on_renders(run: Run, loop: int, model: Done, pre: Done, renders: dict[int, Done],
-                        cad: dict[int, Done]) -> Done:
-    """(5) f_theta fine-tuned on the renders of the baked models (and the CAD renders, if asked)."""
+def cad_textures(run: Run) -> dict[int, Done]:
+    """Scheme cad's 'texture' of each object: its CAD model itself (the control of what the fine-tuning gives
+    without a learned texture)."""
+    out = {}
+    for oid in run.cfg.obj_ids:
+        path = str(run.ds.model_path(oid))
+        out[oid] = Done({"model": path}, key_hash({"cad_model": path, "sha": file_hash(path)}))
+    return out
+
+
+def finetune_on_renders(run: Run, loop: int, model: Done, pre: Done, renders: dict[int, Done | None],
+                        cad: dict[int, Done], textures: dict[int, Done] | None = None) -> Done:
+    """(5) f_theta fine-tuned on ray-cast crops of the baked models ``textures`` (finetune.textured_crops, the
+    pretraining's recipe), their Blender renders (render.frames; None where there are none), and the CAD
+    renders and ray-cast CAD crops, if asked (finetune.cad_renders, finetune.synth_crops)."""
     cfg = run.cfg
-    tc = cfg.finetune_pose(model.result["checkpoint"])
+    renders = {o: r for o, r in renders.items() if r is not None}
+    textures = textures or {}
+    learned = cfg.scheme != "cad"  # the control's "texture" is the CAD colours, lit as in pretraining
+    tc = cfg.finetune_pose(model.result["checkpoint"], [textures[o].result["model"] for o in cfg.obj_ids]
+                           if textures else None, learned)
     key = {**run.base, "init": model.hash, "pose": config_key(tc), "finetune": config_key(cfg.finetune),
            "renders": [renders[o].hash for o in sorted(renders)]}
+    if tc.textured_models:
+        key["textures"] = [textures[o].hash for o in cfg.obj_ids]
     use_cad = cad if cfg.finetune.cad_renders else {}
     if use_cad:  # only when on: runs without it keep their cached fine-tuning
         key["cad_renders"] = [cad[o].hash for o in sorted(cad)]

@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ..config import default_of
+from ..config import BF16_CHOICES, add_bf16_option, default_of
 from ..data.bop import BopDataset
 from ..data.io import DataError, parse_id_list
 from .scenes import add_scene_execution_arguments, apply_scene_execution_arguments
@@ -39,6 +40,12 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     add_scene_execution_arguments(t)
     t.add_argument("--scene-cache", metavar="DIR", help="folder of cached scene renders shared by runs "
                    "(default OUT/scene_renders)")
+    t.add_argument("--textured-models", metavar="PLY[,PLY...]",
+                   help="a coloured mesh per object of --obj-ids with the dataset model's geometry (e.g. the BOP PLY "
+                        "`texpose bake` writes): also train on --textured-crops ray-cast crops of each, drawn as the "
+                        "CAD crops are (what the self-supervision loop fine-tunes on)")
+    t.add_argument("--textured-crops", type=int, default=default_of(PoseTrainConfig, "num_textured"),
+                   help="ray-cast crops per object of --textured-models")
     t.add_argument("--depth-mm", default=",".join(f"{x:g}" for x in default_of(PoseTrainConfig, "depth_mm")),
                    help="object distance range of the ray-cast crops, mm")
     t.add_argument("--input-size", type=int, default=None, help="crop side (multiple of 32); maps are half of it")
@@ -78,6 +85,7 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
                    help="also the amodal mask, which predict's silhouette fit of the translation needs (both presets "
                         "have it; --no-amodal-mask: without)")
     t.add_argument("--device", help="cpu or cuda (default: the preset's)")
+    add_bf16_option(t, "the training step's forward pass", "off")
     t.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--no-resume", action="store_true", help="start over even if OUT/checkpoint.pt exists")
@@ -90,7 +98,7 @@ def add_pose_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", required=True, help="BOP dataset root")
     p.add_argument("--split", default="test")
     p.add_argument("--scene-id", type=int, action="append", required=True, help="scene id (repeatable)")
-    p.add_argument("--images", help="image ids '3,8,17' or a file; default: all with boxes")
+    p.add_argument("--images", help="image ids '3,8,17' or @FILE (a file of ids); default: all with boxes")
     p.add_argument("--obj-ids", help="objects; default: all the model knows")
     p.add_argument("--detections", help="BOP/COCO-style detections JSON (list of {scene_id, image_id, "
                    "category_id, bbox [x,y,w,h], score}), e.g. of texpose detect")
@@ -146,7 +154,7 @@ def run_train_pose(args) -> int:
     from .run import train_pose
 
     ds = BopDataset(args.dataset)
-    obj_ids = parse_id_list(args.obj_ids)
+    obj_ids = parse_id_list(args.obj_ids, "--obj-ids")
     if not obj_ids:
         raise DataError("--obj-ids is empty")
     try:
@@ -160,8 +168,9 @@ def run_train_pose(args) -> int:
         cfg = fine_tune_config(cfg, args.fine_tune)
     if args.lr is not None:
         cfg.lr = args.lr
-    ck = train_pose(cfg, ds.root, args.out, args.train_dataset, args.train_split, parse_id_list(args.train_scenes),
-                    resume=not args.no_resume, progress=not args.quiet)
+    ck = train_pose(cfg, ds.root, args.out, args.train_dataset, args.train_split,
+                    parse_id_list(args.train_scenes, "--train-scenes"), resume=not args.no_resume,
+                    progress=not args.quiet)
     print(f"wrote {ck}")
     return 0
 
@@ -186,6 +195,9 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
                      **{k: v for k, v in (("frames", args.scene_frames), ("recipe", args.scene_recipe),
                                           ("objects_per_frame", args.objects_per_frame)) if v is not None})
     scenes = apply_scene_execution_arguments(scenes, args)
+    textured = [str(Path(p).resolve()) for p in (getattr(args, "textured_models", None) or "").split(",") if p]
+    if textured and len(textured) != len(obj_ids):
+        raise DataError(f"--textured-models: one mesh per object of --obj-ids {obj_ids}, got {len(textured)}")
     aug = {"preset": cfg.augment, "mild": AugmentConfig(), "strong": strong_augment()}[args.augment]
     if args.clutter and not args.backgrounds:
         aug = replace(aug, backgrounds="clutter")
@@ -194,6 +206,8 @@ def recipe_from_args(args, obj_ids: list[int], depth_mm: tuple[float, float]) ->
     return replace(cfg, obj_ids=obj_ids, model=m, augment=replace(aug, background_dir=args.backgrounds),
                    scenes=scenes,
                    minutes=args.minutes, seed=args.seed, threads=args.threads, num_synth=n_synth,
+                   bf16=BF16_CHOICES[getattr(args, "bf16", "off")], textured_models=textured,
+                   num_textured=getattr(args, "textured_crops", default_of(PoseTrainConfig, "num_textured")),
                    depth_mm=depth_mm, crops_per_instance=args.crops_per_instance, **given)
 
 
@@ -216,14 +230,16 @@ def run_predict(args) -> int:
         from .detector.infer import Detector, detect_dataset
 
         dets = detect_dataset(Detector(args.detector, args.device), ds, args.scene_id, args.split,
-                              parse_id_list(args.images), parse_id_list(args.obj_ids), progress=not args.quiet)
+                              parse_id_list(args.images, "--images"), parse_id_list(args.obj_ids, "--obj-ids"),
+                              progress=not args.quiet)
         print(f"wrote {write_detections(Path(args.out) / 'detections.json', dets)}: {len(dets)} detections")
     elif dets is None:
         print("texpose predict: no --detections or --detector: boxes from the ground truth with a fixed jitter "
               "(a benchmark-only default; real photos need a detector)", file=sys.stderr)
     cal = DepthCalibration.load(args.depth_calibration) if args.depth_calibration else None
-    path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets, parse_id_list(args.images),
-                           parse_id_list(args.obj_ids), args.box_seed, args.device, args.pose, args.results_name,
+    path = predict_dataset(args.checkpoint, ds, args.scene_id, args.out, args.split, dets,
+                           parse_id_list(args.images, "--images"), parse_id_list(args.obj_ids, "--obj-ids"), args.box_seed,
+                           args.device, args.pose, args.results_name,
                            progress=not args.quiet, calibration=cal, refine=args.refine,
                            pnp=PnPConfig(erode=args.pnp_erode))
     write_run_info(args.out, "predict", vars(args) | {"func": None}, args.box_seed)

@@ -135,6 +135,9 @@ class PoseTrainConfig:
     fine_tune: bool = False           # lr 1e-4 and frozen batch-norm statistics (set via fine_tune_config)
     init_checkpoint: str | None = None
     device: str = "cpu"
+    # bf16 autocast of the forward pass (the losses in fp32); None: where bf16 runs natively (a CPU with
+    # AVX512-BF16 or AMX, a CUDA GPU: texpose.runinfo.bf16_fast); off by default until measured at equal iterations
+    bf16: bool | None = False
     seed: int = 0
     threads: int | None = None        # None: every core (texpose.runinfo.set_threads)
     log_every: int = 20
@@ -150,6 +153,16 @@ class PoseTrainConfig:
     depth_mm: tuple[float, float] = (550.0, 1250.0)  # object distances of the ray-cast crops (LM-O range)
     workers: int = 0                  # processes that ray cast the crops (0: every core; the crops are the same)
     crops_per_instance: int = 2       # crops of each GT instance of a BOP training dataset (and of the scenes)
+    # ray-cast crops of another look of the same objects: a coloured mesh per object of obj_ids (in their order)
+    # with the dataset model's geometry, e.g. a texture baked by `texpose bake` (its BOP PLY), num_textured crops
+    # of each, drawn as the CAD crops are (views, light, highlights, colour jitter, clutter, augmentation); the
+    # self-supervision loop fine-tunes on these (finetune.textured_crops), so that (b) differs from (a) in the
+    # texture alone
+    textured_models: list[str] = field(default_factory=list)
+    num_textured: int = 3000
+    # the share of a textured model's colour shown unlit in its crops, U(lo, hi) (SynthConfig.emission): a texture
+    # learned from photos holds their light already
+    textured_emission: tuple[float, float] = (0.0, 0.0)
     scenes: SceneRenderConfig = field(default_factory=SceneRenderConfig)  # Blender scene renders (frames 0: none)
 
     def __post_init__(self):
@@ -167,6 +180,14 @@ class PoseTrainConfig:
         if not (0 <= self.p_specular <= 1 and 0 <= self.object_jitter < 1):
             raise ValueError(f"p_specular must be in [0, 1] and object_jitter in [0, 1), got {self.p_specular}, "
                              f"{self.object_jitter}")
+        if self.textured_models and len(self.textured_models) != len(self.obj_ids):
+            raise ValueError(f"textured_models: one per object of obj_ids {list(self.obj_ids)}, got "
+                             f"{len(self.textured_models)}")
+        if self.num_textured < 0:
+            raise ValueError(f"num_textured must be >= 0, got {self.num_textured}")
+        lo, hi = self.textured_emission
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ValueError(f"textured_emission: need 0 <= lo <= hi <= 1, got {list(self.textured_emission)}")
         if self.supersample < 1 or self.refresh_workers < 0:
             raise ValueError(f"supersample must be >= 1 and refresh_workers >= 0, got {self.supersample}, "
                              f"{self.refresh_workers}")

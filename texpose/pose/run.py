@@ -55,6 +55,55 @@ def synth_cache_name(input_size: int, cfg: PoseTrainConfig) -> str:
     return f"synth_crops_{input_size}_{cfg.num_synth}_{cfg.views}_ss{cfg.supersample}{look}_s{cfg.seed}_v3.npz"
 
 
+def mesh_digest(mesh) -> str:
+    """Content hash of a mesh's geometry and colours (a cache key that follows the data, not its path)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in (mesh.vertices, mesh.faces, mesh.vertex_colors, mesh.uv, mesh.texture):
+        h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:12]
+
+
+def load_textured(cfg: PoseTrainConfig, dataset: BopDataset, cad_meshes: list) -> list:
+    """The meshes of ``cfg.textured_models`` (one per object), checked: coloured, and the dataset model's shape
+    (bounds within 1 mm: the xyz labels and the estimator's NOCS box are the CAD model's)."""
+    from ..geometry.mesh import load_mesh
+
+    out = []
+    for oid, path, cad in zip(cfg.obj_ids, cfg.textured_models, cad_meshes):
+        m = load_mesh(path)  # a MeshError names the file
+        if m.vertex_colors is None and (m.uv is None or m.texture is None):
+            raise DataError(f"{path}: textured model of object {oid} has neither vertex colours nor a UV texture")
+        gap = max(np.abs(m.bbox_min - cad.bbox_min).max(), np.abs(m.bbox_max - cad.bbox_max).max())
+        if gap > 1.0:
+            raise DataError(f"{path}: its bounds differ from {dataset.model_path(oid)}'s by {gap:.1f} mm: not a "
+                            f"texture of object {oid}'s model (both in mm, BOP model frame)")
+        out.append(m)
+    return out
+
+
+def textured_bank(cfg: PoseTrainConfig, dataset: BopDataset, objs: list, cad_meshes: list, synth: SynthConfig,
+                  out: Path, resume: bool, workers: int, progress: bool) -> CropBank:
+    """``cfg.num_textured`` ray-cast crops of each of ``cfg.textured_models``, drawn as the CAD crops are but from
+    their own stream (other poses), labelled in the CAD model's NOCS box; cached in OUT by the meshes' content."""
+    from ..config import derive_seed
+
+    meshes = load_textured(cfg, dataset, cad_meshes)
+    S = cfg.model.input_size
+    digest = "-".join(mesh_digest(m) for m in meshes)
+    base = synth_cache_name(S, replace(cfg, num_synth=cfg.num_textured)).removeprefix("synth_crops_")
+    lo, hi = cfg.textured_emission
+    cache = out / f"textured_crops_{digest}{f'_em{lo:g}-{hi:g}' if hi > 0 else ''}_{base}"
+    if resume and cache.is_file():
+        return CropBank.load(cache)
+    bank = synth_bank(meshes, [o.syms for o in objs], cfg.num_textured, S, derive_seed(cfg.seed, "textured_crops"),
+                      replace(synth, emission=(lo, hi)), workers, progress, boxes=[o.nocs for o in objs],
+                      desc="ray-cast textured crops")
+    bank.save(cache)
+    return bank
+
+
 def clutter_backgrounds(ds: BopDataset, cfg: PoseTrainConfig, synth: SynthConfig, out: Path, resume: bool,
                         progress: bool):
     """The clutter images of ``augment.backgrounds="clutter"`` (texpose.pose.clutter), cached in OUT: the
@@ -102,7 +151,8 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                after_step=None) -> Path:
     """Train (or fine-tune, with cfg.init_checkpoint) on ``cfg.num_synth`` ray-cast crops per object
     of ``dataset``'s CAD models (camera from the dataset, views and distances from ``cfg``; cached
-    in OUT), ``cfg.crops_per_instance`` crops of each instance of ``cfg.scenes.frames`` Blender
+    in OUT), ``cfg.num_textured`` of each of ``cfg.textured_models`` (the same objects in another look),
+    ``cfg.crops_per_instance`` crops of each instance of ``cfg.scenes.frames`` Blender
     scene renders of the objects together (cached by their job, :mod:`texpose.pose.scenes`) and of
     each GT instance of ``train_dataset``.
     Returns OUT/checkpoint.pt. A fine-tune takes the network layout from its checkpoint. ``after_step``:
@@ -132,6 +182,9 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                             workers, progress)
             sb.save(cache)
             banks.append(sb)
+    if cfg.textured_models and cfg.num_textured > 0:
+        banks.append(textured_bank(cfg, ds, objs, [c.mesh for c in casters], synth, out, resume,
+                                   cfg.workers or len(os.sched_getaffinity(0)), progress))
     if cfg.scenes.frames > 0:
         from .scenes import render_scenes
 
@@ -147,7 +200,7 @@ def train_pose(cfg: PoseTrainConfig, dataset: str | Path, out_dir: str | Path,
                                zoom_shift=cfg.zoom_shift, zoom_scale=cfg.zoom_scale, pad_scale=cfg.model.pad_scale,
                                progress=progress))
     if not banks:
-        raise DataError("no training data: give a train dataset or num_synth > 0")
+        raise DataError("no training data: give a train dataset, num_synth > 0 or textured_models")
     stream = None
     if cfg.refresh_workers > 0 and cfg.num_synth > 0:
         from .synth import CropStream

@@ -32,7 +32,7 @@ class SceneRenderConfig:
     objects_per_frame: int = 6           # drawn with replacement from ``objects``
     objects: list[int] | None = None     # the models shown; None: every model of the dataset, so that one
                                          # render set serves every object's training (the others are distractors)
-    recipe: str = "hdri"                 # hdri | room | images | plain (blender_scenes/)
+    recipe: str = "hdri"                 # hdri | room | images | plain (texpose/render/blender_scenes/)
     backgrounds: str | None = None       # photo folder of the images / room recipes
     occluders: tuple[int, int] = (0, 2)  # random primitives per frame in front of the first object
     distractors: tuple[int, int] = (0, 0)  # random object-sized primitives beside / behind the objects

@@ -62,6 +62,9 @@ class SynthConfig:
     specular: tuple[float, float] = (0.2, 0.8)
     shininess: tuple[float, float] = (10.0, 80.0)
     object_jitter: float = 0.0
+    # the share of the colour shown unlit, U(emission) per crop ((0, 0): all of it lit, and no draw): a texture
+    # learned from photos holds their light already, and lit again it comes out darker than the photos
+    emission: tuple[float, float] = (0.0, 0.0)
     zoom_shift: float = 0.25
     zoom_scale: float = 0.25
     pad_scale: float = 1.5
@@ -167,6 +170,9 @@ def render_crop(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, bbo
     light = camera_side_light(rng)
     amb = rng.uniform(*cfg.ambient)
     shade = amb + (1.0 - amb) * lambert(gb.normal_c, light)
+    if cfg.emission[1] > 0:
+        e = rng.uniform(*cfg.emission)
+        shade = e + (1.0 - e) * shade
     tint = rng.uniform(1.0 - cfg.tint, 1.0 + cfg.tint, size=3)
     color = gb.color
     if cfg.object_jitter > 0:
@@ -237,9 +243,9 @@ def _bank(recs: list[dict], obj_index: np.ndarray) -> CropBank:
 _WORK: dict = {}  # per worker process: the meshes and settings of synth_bank, its (caster, NOCS box) per mesh
 
 
-def _init_worker(meshes, syms, input_size, cfg, seed):
+def _init_worker(meshes, syms, input_size, cfg, seed, boxes=None):
     _WORK.clear()
-    _WORK.update(meshes=meshes, syms=syms, size=input_size, cfg=cfg, seed=seed, casters={})
+    _WORK.update(meshes=meshes, syms=syms, size=input_size, cfg=cfg, seed=seed, casters={}, boxes=boxes)
 
 
 def _crop_job(item: tuple[int, int]) -> dict:
@@ -248,19 +254,23 @@ def _crop_job(item: tuple[int, int]) -> dict:
     w = _WORK
     if i not in w["casters"]:
         mesh = w["meshes"][i]
-        w["casters"][i] = (MeshRaycaster(mesh), NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max))
+        box = w["boxes"][i] if w.get("boxes") else NocsBox.from_bounds(mesh.bbox_min, mesh.bbox_max)
+        w["casters"][i] = (MeshRaycaster(mesh), box)
     caster, box = w["casters"][i]
     return _one_crop(caster, box, w["size"], np.random.default_rng([w["seed"], i, k]), w["cfg"], w["syms"][i])
 
 
 def synth_bank(meshes: list[Mesh], syms: list[np.ndarray | None], n: int, input_size: int, seed: int,
-               cfg: SynthConfig = SynthConfig(), workers: int = 1, progress: bool = True) -> CropBank:
+               cfg: SynthConfig = SynthConfig(), workers: int = 1, progress: bool = True,
+               boxes: list[NocsBox] | None = None, desc: str = "ray-cast crops") -> CropBank:
     """``n`` ray-cast crops of each mesh (obj_index = its position), crop ``k`` of mesh ``i`` drawn
     from ``default_rng([seed, i, k])``: the same bank with any number of worker processes (at
-    256 px one core casts ~12 crops/s, so a GPU machine's cores matter)."""
+    256 px one core casts ~12 crops/s, so a GPU machine's cores matter). ``boxes``: the NOCS box of
+    each object's xyz targets (default: each mesh's bounds; a textured copy of a CAD model takes the
+    CAD model's, which the estimator's PnP uses)."""
     items = [(i, k) for i in range(len(meshes)) for k in range(n)]
-    args = (meshes, syms, input_size, cfg, seed)
-    bar = dict(total=len(items), desc="ray-cast crops", disable=not progress, leave=False)
+    args = (meshes, syms, input_size, cfg, seed, boxes)
+    bar = dict(total=len(items), desc=desc, disable=not progress, leave=False)
     if workers <= 1:
         _init_worker(*args)
         recs = [_crop_job(it) for it in tqdm(items, **bar)]

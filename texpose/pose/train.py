@@ -21,9 +21,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from ..checkpoint import load_torch_file, plain
 from ..data.io import DataError, atomic_path, write_json
 from ..geometry.rotations import egocentric_to_allocentric, rot6d_to_matrix
-from ..runinfo import check_device, set_threads, to_jsonable, write_run_info
+from ..runinfo import autocast_ctx, check_device, resolve_bf16, set_threads, to_jsonable, write_run_info
 from .augment import Augmenter
 from .bank import CropBank
 from .config import AugmentConfig, PoseModelConfig, PoseTrainConfig
@@ -187,12 +188,13 @@ class PoseTrainer(BudgetTrainer):
         # fused: one kernel for all parameters instead of a loop of small ops (5 % of a CPU step)
         self.opt = torch.optim.AdamW(self.param_groups(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
         self.augment = Augmenter(cfg.augment, clutter)
+        self.bf16 = resolve_bf16(cfg.bf16, cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.iteration, self.elapsed = 0, 0.0
         self.history: list[dict] = []
         if resume and ck.is_file():
-            self._load_state(torch.load(ck, map_location=cfg.device, weights_only=False), full=True)
+            self._load_state(load_checkpoint(ck, cfg.device), full=True)
         elif cfg.init_checkpoint:
             self._load_state(load_checkpoint(cfg.init_checkpoint, cfg.device), full=False)
 
@@ -231,11 +233,13 @@ class PoseTrainer(BudgetTrainer):
                 self.gen.set_state(ck["torch_gen"])
 
     def save(self) -> Path:
-        ck = {"config": to_jsonable(self.cfg), "model_config": to_jsonable(self.cfg.model),
+        # plain data beside the tensors (no numpy object): it loads with weights_only=True
+        ck = {"config": plain(to_jsonable(self.cfg)), "model_config": plain(to_jsonable(self.cfg.model)),
               "model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
-              "iteration": self.iteration, "elapsed": self.elapsed, "obj_ids": list(self.cfg.obj_ids),
-              "objects": [o.to_dict() for o in self.objects], "history": self.history,
-              "rng": self.rng.bit_generator.state, "torch_gen": self.gen.get_state()}
+              "iteration": int(self.iteration), "elapsed": float(self.elapsed),
+              "obj_ids": plain(list(self.cfg.obj_ids)),
+              "objects": plain([o.to_dict() for o in self.objects]), "history": plain(self.history),
+              "rng": plain(self.rng.bit_generator.state), "torch_gen": self.gen.get_state()}
         path = self.out / CKPT_NAME
         with atomic_path(path) as tmp:
             torch.save(ck, tmp)
@@ -256,7 +260,9 @@ class PoseTrainer(BudgetTrainer):
         b = {k: (v.to(cfg.device) if v is not None else None) for k, v in b.items()}
         for g in self.opt.param_groups:
             g["lr"] = cfg.lr * g.get("lr_scale", 1.0) * lr_factor(self.progress_fraction(), cfg.flat_fraction)
-        out = self.model(b["img"], b["obj_index"])
+        with autocast_ctx(cfg.device, self.bf16):
+            out = self.model(b["img"], b["obj_index"])
+        out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}  # the losses in fp32
         terms = pose_losses(out, b, cfg, self.objects)
         self.opt.zero_grad(set_to_none=True)
         terms["total"].backward()
@@ -264,7 +270,7 @@ class PoseTrainer(BudgetTrainer):
         return {k: float(v.detach()) for k, v in terms.items()}
 
     def run_info_extra(self) -> dict:
-        return {"n_crops": len(self.bank), "parameters": count_parameters(self.model)}
+        return {"n_crops": len(self.bank), "parameters": count_parameters(self.model), "bf16": self.bf16}
 
     def train(self) -> Path:
         try:
@@ -303,15 +309,10 @@ def plot_history(history: list[dict], path: str | Path) -> None:
 
 
 def read_checkpoint(path: str | Path, what: str, device: str = "cpu") -> dict:
-    """A torch checkpoint file as loaded; a clear error naming ``what`` (e.g. "pose checkpoint") if it
-    is missing or unreadable."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: {what} not found")
-    try:
-        return torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises several types for a corrupt file
-        raise DataError(f"{path}: cannot read the {what} ({e})") from None
+    """A torch checkpoint file as loaded, as data only (``weights_only``: a file that would run code is
+    refused, its code never runs); a one-line error naming the file and ``what`` (e.g. "pose
+    checkpoint") if it is missing, unreadable or not plain data. See :mod:`texpose.checkpoint`."""
+    return load_torch_file(path, what, device)
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:

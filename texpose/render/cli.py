@@ -12,7 +12,7 @@ from pathlib import Path
 from ..data.bop import read_camera, read_scene_gt
 from ..data.io import DataError, parse_id_list
 from .runner import EXECUTORS
-from .spec import (DENOISERS, QUALITY_PRESETS, CameraSpec, JobSpec, ObjectSpec, PoseSource, RecipeSpec,
+from .spec import (DENOISERS, QUALITY_PRESETS, CameraSpec, JobError, JobSpec, ObjectSpec, PoseSource, RecipeSpec,
                    RenderSettings, load_job, quality_settings)
 
 
@@ -25,7 +25,7 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--cameras", help="scene_camera.json with each image's cam_K (re-render mode)")
     p.add_argument("--out", help="output folder (overrides the job's out_dir)")
     p.add_argument("--recipe", default=None, help="scene recipe: black, plain, hdri, images, room")
-    p.add_argument("--images", default=None, help="re-render mode: image ids '3,8,17' or a file of them "
+    p.add_argument("--images", default=None, help="re-render mode: image ids '3,8,17' or @FILE, a file of them "
                                                    "(default: every image of --poses)")
     p.add_argument("--backgrounds", default=None, help="folder of background photos (recipe images)")
     p.add_argument("--camera-json", default=None, help="BOP camera.json for width/height (re-render mode)")
@@ -73,13 +73,16 @@ def job_from_args(a: argparse.Namespace) -> JobSpec:
         models = Path(a.models)
         gt = read_scene_gt(a.poses)
         ids = sorted({g.obj_id for v in gt.values() for g in v})
-        objs = []
-        for oid in ids:
-            pth = models / f"obj_{oid:06d}.ply"
-            if pth.is_file():
-                objs.append(ObjectSpec(path=str(pth.resolve()), obj_id=oid))
+        if not models.is_dir():
+            raise DataError(f"--models {models}: folder not found")
+        missing = [oid for oid in ids if not (models / f"obj_{oid:06d}.ply").is_file()]
+        if missing:  # not left out of the renders and their scene_gt without a word
+            more = f"; objects {missing[1:]} have none either" if len(missing) > 1 else ""
+            raise DataError(f"{models / f'obj_{missing[0]:06d}.ply'}: model not found (object {missing[0]} of "
+                            f"--poses {a.poses}{more})")
+        objs = [ObjectSpec(path=str((models / f"obj_{oid:06d}.ply").resolve()), obj_id=oid) for oid in ids]
         if not objs:
-            raise DataError(f"{models}: none of the objects {ids} of {a.poses} has a model obj_NNNNNN.ply")
+            raise DataError(f"--poses {a.poses}: no object instance in it to render")
         W, H = 640, 480
         cam_json = a.camera_json
         if cam_json is None:  # BOP layout: DATASET/camera.json next to DATASET/SPLIT/SCENE/scene_camera.json
@@ -91,7 +94,8 @@ def job_from_args(a: argparse.Namespace) -> JobSpec:
             W, H = ci.width, ci.height
         job = JobSpec(objects=objs, out_dir=str(Path(a.out).resolve()),
                       pose=PoseSource(kind="list", scene_gt=str(Path(a.poses).resolve()),
-                                      scene_camera=str(Path(a.cameras).resolve()), im_ids=parse_id_list(a.images)),
+                                      scene_camera=str(Path(a.cameras).resolve()),
+                                      im_ids=parse_id_list(a.images, "--images")),
                       camera=CameraSpec(width=a.width or W, height=a.height or H),
                       recipe=RecipeSpec(name=a.recipe or "black"), render=RenderSettings(),
                       split=a.split or "test")
@@ -110,25 +114,29 @@ def job_from_args(a: argparse.Namespace) -> JobSpec:
         v = getattr(a, k_arg)
         if v is not None:
             setattr(obj, attr, v)
-    return job.validate()
+    try:
+        return job.validate()
+    except JobError as e:  # one line naming the job file (or the flags) the values came from
+        problems = getattr(e, "problems", None) or [str(e)]
+        raise JobError(f"{a.job or 'texpose render'}: invalid render job: {'; '.join(problems)}") from None
 
 
 def run_render(args: argparse.Namespace) -> int:
+    """``texpose render``: the job of the command line (:func:`job_from_args`) through :func:`~texpose.render.api.
+    render_job`, the function the Python API calls ``texpose.render_job``."""
     import sys
 
-    from .runner import RenderError, run_job
+    from . import api
+    from .runner import RenderError
 
     job = job_from_args(args)
     try:
-        out = run_job(job, threads=args.threads, progress=not args.no_progress, executor=args.executor,
-                      ray_address=args.ray_address, shared_fs=args.shared_fs)
+        out = api.render_job(job, threads=args.threads, progress=not args.no_progress, executor=args.executor,
+                             ray_address=args.ray_address, shared_fs=args.shared_fs,
+                             contact_sheet=args.contact_sheet)
     except RenderError as e:
         print(f"texpose render: error: {e}", file=sys.stderr)
         return 1
-    if args.contact_sheet:
-        from .contact_sheet import contact_sheet
-
-        contact_sheet(out, out / "contact_sheet.png")
     print(f"rendered into {out}")
     return 0
 
@@ -141,16 +149,25 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     import sys
 
-    from ..config import check_out, os_error_message, user_paths
+    from ..config import check_out, disk_full_message, interrupted_message, is_disk_full, os_error_message, user_paths
+    from ..runinfo import DeviceError, check_render_device
 
     a.command = "render"
     try:
         check_out("render", a.out)
+        if a.device is not None:
+            check_render_device(a.device)
         return a.func(a)
-    except DataError as e:
+    except (DataError, DeviceError) as e:
         print(f"texpose render: error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"\ntexpose render: {interrupted_message(a.out)}", file=sys.stderr)
+        return 130
     except OSError as e:  # as the texpose command: the path the user gave, in one line
+        if is_disk_full(e):
+            print(f"texpose render: error: {disk_full_message(e, user_paths(ap, a), a.out)}", file=sys.stderr)
+            return 1
         if e.filename is None and e.filename2 is None:
             raise
         print(f"texpose render: error: {os_error_message(e, user_paths(ap, a))}", file=sys.stderr)

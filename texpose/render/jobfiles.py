@@ -4,6 +4,7 @@ its scratch folders, the shard failure error, and reading a shard's log (the fra
 lines)."""
 from __future__ import annotations
 
+import logging
 import os
 import re
 import shutil
@@ -15,13 +16,14 @@ from pathlib import Path
 from ..data.bop import CameraInfo, write_camera
 from ..data.io import ensure_dir, write_json
 from ..runinfo import write_run_info
-from .shards import shard_frames
+from .shards import chunk_dir, shard_frames
 from .spec import JobSpec, save_job
-from .writer import MARKERS
+from .writer import MARKERS, incomplete_frames
 
 # the folder holding the texpose package: a worker started there imports the same texpose as this process,
 # installed or not (every path it is given is absolute, so this cwd changes nothing else)
 PACKAGE_PARENT = Path(__file__).resolve().parents[2]
+log = logging.getLogger(__name__)
 
 
 class RenderError(RuntimeError):
@@ -66,6 +68,12 @@ def prepare(job: JobSpec, workers: int | None = None, threads: int | None = None
     write_run_info(out, "render", job, job.seed)
     if num_frames is None:
         num_frames = count_frames(job)
+    redo = drop_incomplete_frames(job)
+    if redo:
+        n = sum(len(v) for v in redo.values())
+        first = next(iter(next(iter(redo.values())).values()))
+        log.warning("render: %d frame(s) of an earlier run marked done are incomplete and are rendered again (%s%s)",
+                    n, first, "" if n == 1 else f", and {n - 1} more")
     cache = mesh_cache_dir(job)
     for o in job.objects:
         load_mesh_cached(job.resolve(o.path), o.units, cache)
@@ -76,11 +84,28 @@ def prepare(job: JobSpec, workers: int | None = None, threads: int | None = None
     return PreparedJob(job_path, num_frames, shards, workers, threads)
 
 
+def drop_incomplete_frames(job: JobSpec) -> dict[int, dict[int, str]]:
+    """Remove the done markers of frames whose files were deleted, truncated or replaced since they were
+    written (a resume trusts no marker unchecked: these frames are rendered again); returns them
+    (shard -> im_id -> why)."""
+    out = {}
+    for k in range(job.shards):
+        chunk = chunk_dir(job, k)
+        bad = incomplete_frames(chunk, job.render)
+        for im in bad:
+            (chunk / ".done" / f"{im:06d}.json").unlink(missing_ok=True)
+        if bad:
+            out[k] = bad
+    return out
+
+
 # --------------------------------------------------------------- the worker process
-def worker_command(job_path: Path, shard: int, threads: int, python: str | None = None) -> list[str]:
-    """The command line of the Blender worker of one shard."""
+def worker_command(job_path: Path, shard: int, threads: int, python: str | None = None,
+                   trust_markers: bool = False) -> list[str]:
+    """The command line of the Blender worker of one shard (``trust_markers``: a done marker alone marks
+    its frame done, for a chunk holding markers without their files)."""
     return [python or sys.executable, "-m", "texpose.render.blender.worker", str(Path(job_path).absolute()),
-            str(shard), "--threads", str(threads)]
+            str(shard), "--threads", str(threads)] + (["--trust-markers"] if trust_markers else [])
 
 
 def worker_env(threads: int, base: dict[str, str] | None = None) -> dict[str, str]:

@@ -190,8 +190,9 @@ def shard_task(job_dict: dict, shard: int, done: dict[int, bytes], files: dict[s
         env = worker_env(threads, {**{k: v for k, v in os.environ.items() if k not in HOOKS}, **hooks})
         env.pop(KILL_ENV, None)
         with open(log, "a") as fh:
-            p = subprocess.Popen(worker_command(job_path, shard, threads, python), stdout=fh,
-                                 stderr=subprocess.STDOUT, env=env, cwd=str(PACKAGE_PARENT))
+            # inputs shipped: the chunk holds the driver's markers, not their files (the driver checked those)
+            p = subprocess.Popen(worker_command(job_path, shard, threads, python, trust_markers=files is not None),
+                                 stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=str(PACKAGE_PARENT))
             sent = set(done)
             try:
                 yield from _stream(p, chunk, sent, files is not None, node, kill_after)

@@ -1,5 +1,5 @@
-"""Scene recipes as data: load ``blender_scenes/<name>.json`` and sample, with an
-explicit generator, the per-frame scene description (background, world light,
+"""Scene recipes as data: load ``texpose/render/blender_scenes/<name>.json`` (package data) and
+sample, with an explicit generator, the per-frame scene description (background, world light,
 lights, room planes, distractors, occluders) as plain dicts for the Blender
 adapter. No bpy here.
 
@@ -8,6 +8,7 @@ Frames: the world frame is given by the pose source (see :mod:`texpose.render.pl
 """
 from __future__ import annotations
 
+import importlib.resources
 import importlib.util
 import json
 from dataclasses import dataclass
@@ -18,8 +19,9 @@ import numpy as np
 
 from .spec import JobError, JobSpec
 
-#: the recipes folder of the repository (data, not code)
-SCENES_DIR = Path(__file__).resolve().parents[2] / "blender_scenes"
+#: the built-in recipes: data files of this package (texpose/render/blender_scenes/, in the wheel too), found
+#: through the import system, so an installed texpose reads its own copy wherever it lies
+SCENES_DIR = importlib.resources.files("texpose.render") / "blender_scenes"
 BUILTIN = ("black", "plain", "hdri", "images", "room")
 #: distractors + occluders one frame may hold (the Blender scene's pool of primitives)
 MAX_PRIMITIVES = 16
@@ -62,7 +64,8 @@ def load_recipe(name: str, overrides: dict | None = None) -> dict[str, Any]:
             raise JobError(f"recipe {name!r} unknown; choose one of {BUILTIN} or give a .json path")
         path = SCENES_DIR / f"{name}.json"
         if not path.is_file():
-            raise JobError(f"{path}: recipe data not found (is blender_scenes/ next to texpose/?)")
+            raise JobError(f"{path}: recipe data not found (texpose/render/blender_scenes/ is missing from this "
+                           "texpose installation: reinstall it)")
         out = {**OCCLUDER_DEFAULTS, **json.loads(path.read_text())}
         out["name"] = name
     if overrides:

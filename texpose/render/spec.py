@@ -2,7 +2,7 @@
 without Blender (the Kubric idea: the scene is plain data, Blender an adapter).
 
 A job says which objects to render (mesh file or BOP obj_id, material), which
-scene recipe (``blender_scenes/<name>.json``), how cameras and poses are chosen,
+scene recipe (``texpose/render/blender_scenes/<name>.json``), how cameras and poses are chosen,
 the resolution (or a zoomed crop), the sampling settings, the seed, the output
 folder and the number of shards. Paths in a job file are relative to that file.
 
@@ -25,6 +25,9 @@ RECIPES = ("black", "plain", "hdri", "images", "room")
 MATERIALS = ("mesh", "vertex", "texture", "pbr")
 POSE_SOURCES = ("random", "list", "match")
 DEVICES = ("cpu", "cuda", "optix")
+#: the largest image side a job may render (width, height, crop size, each times render.supersample): a
+#: larger one does not fit Cycles' and the labels' buffers on any machine (16384^2 RGBA float: 4 GiB a pass)
+MAX_IMAGE_SIDE = 16384
 
 
 class JobError(DataError):
@@ -147,7 +150,7 @@ class CropSpec:
 
 @dataclass
 class RecipeSpec:
-    """Scene recipe by name (``blender_scenes/<name>.json``) with overrides.
+    """Scene recipe by name (``texpose/render/blender_scenes/<name>.json``) with overrides.
 
     hdri: extra .exr/.hdr environment files (the 8 HDRIs shipped with bpy are
     always available to ``hdri``/``images``/``room`` unless ``bundled_hdri`` is
@@ -270,7 +273,9 @@ class JobSpec:
         return self.resolve(self.out_dir)
 
     def validate(self, check_files: bool = True) -> "JobSpec":
-        """Raise :class:`JobError` on any inconsistency; returns self."""
+        """Raise :class:`JobError` on any inconsistency; returns self. Every count, size and range is
+        checked (NaN fails every check): ranges lo <= hi, lengths, distances and focal lengths > 0,
+        images at most :data:`MAX_IMAGE_SIDE` px a side."""
         err = _Errors("job")
         if not self.objects:
             err.add("objects: at least one object is needed")
@@ -278,50 +283,26 @@ class JobSpec:
         if len(set(ids)) != len(ids):
             err.add(f"objects: obj_id values must be unique, got {ids}")
         for i, o in enumerate(self.objects):
+            if not o.obj_id >= 1:
+                err.add(f"objects[{i}].obj_id: must be >= 1 (a BOP object id), got {o.obj_id}")
             if o.material.kind not in MATERIALS:
                 err.add(f"objects[{i}].material.kind: {o.material.kind!r} not in {MATERIALS}")
             for name in ("roughness", "metallic", "specular", "emission"):
                 lo, hi = getattr(o.material, name)
                 if not 0.0 <= lo <= hi <= 1.0:
                     err.add(f"objects[{i}].material.{name}: need 0 <= lo <= hi <= 1, got {(lo, hi)}")
+            err.at_least(f"objects[{i}].material.value_jitter", o.material.value_jitter, 0)
             if o.units not in ("mm", "cm", "dm", "m"):
                 err.add(f"objects[{i}].units: {o.units!r} not in mm, cm, dm, m")
             if check_files and not self.resolve(o.path).is_file():
                 err.add(f"objects[{i}].path: {self.resolve(o.path)} not found")
-        if self.num_frames < 0:
-            err.add(f"num_frames: must be >= 0, got {self.num_frames}")
+        err.at_least("num_frames", self.num_frames, 0)
+        if not 0 <= self.seed < 2 ** 63:
+            err.add(f"seed: must be in 0 .. 2^63 - 1, got {self.seed}")
         if self.shards < 1 or self.workers < 1:
             err.add(f"shards and workers must be >= 1, got {self.shards}, {self.workers}")
-        p = self.pose
-        if p.kind not in POSE_SOURCES:
-            err.add(f"pose.kind: {p.kind!r} not in {POSE_SOURCES}")
-        if p.kind in ("list", "match"):
-            for name in ("scene_gt", "scene_camera"):
-                f = getattr(p, name)
-                if f is None:
-                    err.add(f"pose.{name}: required for pose.kind={p.kind!r}")
-                elif check_files and not self.resolve(f).is_file():
-                    err.add(f"pose.{name}: {self.resolve(f)} not found")
-        r = p.random
-        for name in ("distance_mm", "elevation_deg", "azimuth_deg", "inplane_deg"):
-            lo, hi = getattr(r, name)
-            if lo > hi:
-                err.add(f"pose.random.{name}: lo > hi in {(lo, hi)}")
-        if r.distance_mm[0] <= 0:
-            err.add("pose.random.distance_mm: must be > 0")
-        if not 0.0 <= r.max_truncation < 1.0:
-            err.add("pose.random.max_truncation: must be in [0, 1)")
-        if r.objects_per_frame < 1:
-            err.add("pose.random.objects_per_frame: must be >= 1")
-        c = self.camera
-        if len(c.cam_K) != 9:
-            err.add(f"camera.cam_K: needs 9 values, got {len(c.cam_K)}")
-        elif abs(c.cam_K[1]) > 1e-9 or c.cam_K[0] <= 0 or c.cam_K[4] <= 0:
-            err.add("camera.cam_K: needs fx, fy > 0 and no skew")
-        if c.width < 1 or c.height < 1:
-            err.add(f"camera: width/height must be positive, got {c.width}x{c.height}")
-        if self.crop.enabled and self.crop.size < 4:
-            err.add(f"crop.size: must be >= 4, got {self.crop.size}")
+        self._validate_pose(err, check_files)
+        self._validate_camera(err)
         rc = self.recipe
         if rc.name not in RECIPES and not str(rc.name).endswith(".json"):
             err.add(f"recipe.name: {rc.name!r} not in {RECIPES} (or a path to a recipe .json)")
@@ -334,31 +315,106 @@ class JobSpec:
                 err.add(f"recipe.hdri[{i}]: {h} is not an .exr/.hdr file")
             elif check_files and not self.resolve(h).is_file():
                 err.add(f"recipe.hdri[{i}]: {self.resolve(h)} not found")
+        self._validate_render(err)
+        err.raise_if_any()
+        return self
+
+    def _validate_pose(self, err: "_Errors", check_files: bool) -> None:
+        p = self.pose
+        if p.kind not in POSE_SOURCES:
+            err.add(f"pose.kind: {p.kind!r} not in {POSE_SOURCES}")
+        if p.kind in ("list", "match"):
+            for name in ("scene_gt", "scene_camera"):
+                f = getattr(p, name)
+                if f is None:
+                    err.add(f"pose.{name}: required for pose.kind={p.kind!r}")
+                elif check_files and not self.resolve(f).is_file():
+                    err.add(f"pose.{name}: {self.resolve(f)} not found")
+        if p.im_ids is not None and p.kind != "random":
+            if not p.im_ids and (p.kind == "list" or self.num_frames > 0):  # no frame, or none to match
+                err.add("pose.im_ids: empty (null: every image of pose.scene_gt)")
+            elif p.im_ids and min(p.im_ids) < 0:
+                err.add(f"pose.im_ids: image ids must be >= 0, got {min(p.im_ids)}")
+        err.at_least("pose.rot_deg", p.rot_deg, 0)
+        err.at_least("pose.lateral_mm", p.lateral_mm, 0)
+        if not 0.0 <= p.depth_frac < 1.0:
+            err.add(f"pose.depth_frac: must be in [0, 1), got {p.depth_frac}")
+        r = p.random
+        for name in ("distance_mm", "elevation_deg", "azimuth_deg", "inplane_deg"):
+            err.range(f"pose.random.{name}", getattr(r, name))
+        if not r.distance_mm[0] > 0:
+            err.add(f"pose.random.distance_mm: must be > 0, got {tuple(r.distance_mm)}")
+        if not (-90.0 <= r.elevation_deg[0] and r.elevation_deg[1] <= 90.0):
+            err.add(f"pose.random.elevation_deg: must be within [-90, 90], got {tuple(r.elevation_deg)}")
+        if not 0.0 <= r.max_truncation < 1.0:
+            err.add(f"pose.random.max_truncation: must be in [0, 1), got {r.max_truncation}")
+        err.at_least("pose.random.objects_per_frame", r.objects_per_frame, 1)
+        err.positive("pose.random.spacing", r.spacing)
+        err.at_least("pose.random.scatter_mm", r.scatter_mm, 0)
+
+    def _validate_camera(self, err: "_Errors") -> None:
+        c = self.camera
+        if len(c.cam_K) != 9:
+            err.add(f"camera.cam_K: needs 9 values, got {len(c.cam_K)}")
+        elif not np.isfinite(np.asarray(c.cam_K, dtype=np.float64)).all():
+            err.add(f"camera.cam_K: values must be finite, got {list(c.cam_K)}")
+        elif abs(c.cam_K[1]) > 1e-9 or not (c.cam_K[0] > 0 and c.cam_K[4] > 0):
+            err.add("camera.cam_K: needs fx, fy > 0 and no skew")
+        ss = self.render.supersample if self.render.supersample >= 1 else 1
+        if c.width < 1 or c.height < 1:
+            err.add(f"camera: width/height must be positive, got {c.width}x{c.height}")
+        elif c.width > MAX_IMAGE_SIDE or c.height > MAX_IMAGE_SIDE:
+            err.add(f"camera: width/height must be <= {MAX_IMAGE_SIDE} px, got {c.width}x{c.height}")
+        elif not self.crop.enabled and max(c.width, c.height) * ss > MAX_IMAGE_SIDE:
+            err.add(f"camera: {c.width}x{c.height} at render.supersample {ss} renders "
+                    f"{c.width * ss}x{c.height * ss} px, more than {MAX_IMAGE_SIDE} a side")
+        if c.fx_range is not None:
+            err.range("camera.fx_range", c.fx_range)
+            if not c.fx_range[0] > 0:
+                err.add(f"camera.fx_range: focal lengths must be > 0 px, got {tuple(c.fx_range)}")
+        err.at_least("camera.c_jitter_px", c.c_jitter_px, 0)
+        cs = self.crop
+        if cs.enabled:
+            if cs.size < 4:
+                err.add(f"crop.size: must be >= 4, got {cs.size}")
+            elif cs.size > MAX_IMAGE_SIDE:
+                err.add(f"crop.size: must be <= {MAX_IMAGE_SIDE} px, got {cs.size}")
+            elif cs.size * ss > MAX_IMAGE_SIDE:
+                err.add(f"crop.size: {cs.size} at render.supersample {ss} renders {cs.size * ss} px, more than "
+                        f"{MAX_IMAGE_SIDE} a side")
+        err.positive("crop.pad_scale", cs.pad_scale)
+        if not 0.0 <= cs.scale_jitter < 1.0:
+            err.add(f"crop.scale_jitter: must be in [0, 1), got {cs.scale_jitter}")
+        err.at_least("crop.shift_jitter", cs.shift_jitter, 0)
+        err.at_least("crop.target", cs.target, 0)
+
+    def _validate_render(self, err: "_Errors") -> None:
         s = self.render
-        if s.samples < 1:
-            err.add(f"render.samples: must be >= 1, got {s.samples}")
-        if s.adaptive_min_samples < 0:
-            err.add(f"render.adaptive_min_samples: must be >= 0, got {s.adaptive_min_samples}")
+        err.at_least("render.samples", s.samples, 1)
+        err.at_least("render.adaptive_threshold", s.adaptive_threshold, 0)
+        err.at_least("render.adaptive_min_samples", s.adaptive_min_samples, 0)
         if s.denoise not in DENOISERS:
             err.add(f"render.denoise: {s.denoise!r} not in {DENOISERS}")
         if s.denoise_quality not in DENOISE_QUALITIES:
             err.add(f"render.denoise_quality: {s.denoise_quality!r} not in {DENOISE_QUALITIES}")
         if s.denoise_world not in ("auto", "keep", "filter"):
             err.add(f"render.denoise_world: {s.denoise_world!r} not in ('auto', 'keep', 'filter')")
-        if s.clamp_indirect < 0 or s.filter_glossy < 0:
+        if not (s.clamp_indirect >= 0 and s.filter_glossy >= 0):
             err.add(f"render.clamp_indirect / filter_glossy: must be >= 0, got {s.clamp_indirect} / {s.filter_glossy}")
+        err.at_least("render.max_bounces", s.max_bounces, 0)
         if s.supersample < 1 or s.supersample % 2 == 0:
             err.add(f"render.supersample: must be an odd factor >= 1, got {s.supersample}")
         if s.device not in DEVICES:
             err.add(f"render.device: {s.device!r} not in {DEVICES}")
+        err.at_least("render.threads", s.threads, 0)
         if s.rgb_format not in ("png", "jpg"):
             err.add(f"render.rgb_format: {s.rgb_format!r} not in ('png', 'jpg')")
+        if not 0 <= s.jpeg_quality <= 100:
+            err.add(f"render.jpeg_quality: must be 0 .. 100, got {s.jpeg_quality}")
         if s.label_render not in ("same", "separate"):
             err.add(f"render.label_render: {s.label_render!r} not in ('same', 'separate')")
-        if s.depth_scale <= 0:
-            err.add("render.depth_scale: must be > 0")
-        err.raise_if_any()
-        return self
+        err.positive("render.depth_scale", s.depth_scale)
+        err.at_least("render.filter_width", s.filter_width, 0)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -372,9 +428,28 @@ class _Errors:
     def add(self, msg: str) -> None:
         self.items.append(msg)
 
+    def at_least(self, name: str, v, lo) -> None:
+        """``v`` >= ``lo`` (NaN is not)."""
+        if not v >= lo:
+            self.add(f"{name}: must be >= {lo}, got {v}")
+
+    def positive(self, name: str, v) -> None:
+        if not v > 0:
+            self.add(f"{name}: must be > 0, got {v}")
+
+    def range(self, name: str, r) -> None:
+        """A (lo, hi) range: two finite numbers, lo <= hi."""
+        lo, hi = r
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            self.add(f"{name}: lo and hi must be finite numbers, got {tuple(r)}")
+        elif not lo <= hi:
+            self.add(f"{name}: lo > hi in {tuple(r)}")
+
     def raise_if_any(self) -> None:
         if self.items:
-            raise JobError(f"{self.where}: invalid render job:\n  - " + "\n  - ".join(self.items))
+            e = JobError(f"{self.where}: invalid render job:\n  - " + "\n  - ".join(self.items))
+            e.problems = list(self.items)  # for a one-line message (texpose render)
+            raise e
 
 
 # ---------------------------------------------------------------- parsing

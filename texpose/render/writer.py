@@ -7,10 +7,13 @@ value x depth_scale), ``mask/`` and ``mask_visib/`` (``{im:06d}_{k:06d}.png``),
 ``depth`` mm), optional ``depth_exr/``, and scene_camera.json, scene_gt.json,
 scene_gt_info.json. Every file is written atomically; a frame counts as done
 only when ``.done/{im:06d}.json`` (written last) exists, so a killed job leaves
-no frame half-labelled and resumes where it stopped.
+no frame half-labelled and resumes where it stopped. The marker records the size
+of each of the frame's files: a resume renders a frame again whose files were
+deleted, truncated or replaced since (:meth:`ChunkWriter.frame_problem`).
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +38,14 @@ def done_markers(done_dir: Path) -> list[Path]:
 
 
 class ChunkWriter:
-    """Writes the frames of one BOP chunk (scene folder)."""
+    """Writes the frames of one BOP chunk (scene folder). ``check_files``: a frame is done when its marker
+    exists and its files are as the marker records them (False: the marker alone, for a Ray task whose
+    chunk holds the markers of frames the driver has, not their files)."""
 
-    def __init__(self, chunk_dir: str | Path, settings: RenderSettings):
+    def __init__(self, chunk_dir: str | Path, settings: RenderSettings, check_files: bool = True):
         self.dir = Path(chunk_dir)
         self.s = settings
+        self.check_files = check_files
         self.done_dir = self.dir / ".done"
         self.done_dir.mkdir(parents=True, exist_ok=True)
 
@@ -47,12 +53,50 @@ class ChunkWriter:
         return self.done_dir / f"{im_id:06d}.json"
 
     def is_done(self, im_id: int) -> bool:
-        return self.marker(im_id).is_file()
+        if not self.marker(im_id).is_file():
+            return False
+        return not self.check_files or self.frame_problem(im_id) is None
+
+    def frame_files(self, im_id: int, n_instances: int) -> list[str]:
+        """The files (relative to the chunk) a frame of ``n_instances`` targets has at these settings."""
+        s = self.s
+        out = [f"rgb/{im_id:06d}.{'jpg' if s.rgb_format == 'jpg' else 'png'}", f"depth/{im_id:06d}.png"]
+        for k in range(n_instances):
+            out += [f"mask/{im_id:06d}_{k:06d}.png", f"mask_visib/{im_id:06d}_{k:06d}.png"]
+        if s.coords:
+            out.append(f"coords/{im_id:06d}.exr")
+        if s.depth_exr:
+            out.append(f"depth_exr/{im_id:06d}.exr")
+        return out
+
+    def frame_problem(self, im_id: int) -> str | None:
+        """Why the frame with a done marker is not complete (a file deleted, truncated or replaced since it
+        was written; an unreadable marker), or None. Cheap: one stat per file (markers of earlier versions,
+        without sizes: PNG and JPEG files must end as those formats end)."""
+        m = self.marker(im_id)
+        try:
+            rec = json.loads(m.read_text())
+            files = rec.get("files")
+            if files is None:  # a marker of an earlier version: the files its record implies
+                files = dict.fromkeys(self.frame_files(im_id, len(rec["scene_gt"])))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return f"{m}: unreadable done marker"
+        for rel, size in files.items():
+            p = self.dir / rel
+            try:
+                n = p.stat().st_size
+            except OSError:
+                return f"{p}: missing"
+            if size is not None and n != size:
+                return f"{p}: {n} bytes, {size} when it was written (truncated or replaced)"
+            if size is None and not _ends_well(p, n):
+                return f"{p}: truncated"
+        return None
 
     def write_frame(self, plan: FramePlan, lab: FrameLabels, render_s: float = 0.0) -> None:
         im, s = plan.im_id, self.s
-        ext = "jpg" if s.rgb_format == "jpg" else "png"
-        write_image(self.dir / "rgb" / f"{im:06d}.{ext}", lab.rgb, jpeg_quality=s.jpeg_quality)
+        files = self.frame_files(im, len(plan.instances))
+        write_image(self.dir / files[0], lab.rgb, jpeg_quality=s.jpeg_quality)
         d = np.round(lab.depth_mm / s.depth_scale)
         _png(self.dir / "depth" / f"{im:06d}.png", np.clip(d, 0, 65535).astype(np.uint16))
         for k in range(len(plan.instances)):
@@ -78,7 +122,8 @@ class ChunkWriter:
                                 "depth_scale": float(s.depth_scale), "cam_R_w2c": cam_R_w2c,
                                 "cam_t_w2c": cam_t_w2c, "width": plan.width, "height": plan.height},
                 "scene_gt": gt, "scene_gt_info": info,
-                "scene": {k: v for k, v in plan.scene.items() if k in ("recipe", "background", "world", "distractors")}}
+                "scene": {k: v for k, v in plan.scene.items() if k in ("recipe", "background", "world", "distractors")},
+                "files": {rel: (self.dir / rel).stat().st_size for rel in files}}  # what a resume checks
         write_json(self.marker(im), rec, indent=None)  # last: marks the frame complete
 
     def finalize(self) -> int:
@@ -118,6 +163,41 @@ class ChunkWriter:
                 if im not in recs:
                     p.unlink(missing_ok=True)
         return len(recs)
+
+
+def incomplete_frames(chunk: Path, settings: RenderSettings) -> dict[int, str]:
+    """The frames of ``chunk`` with a done marker whose files are not complete (im_id -> why)."""
+    if not (chunk / ".done").is_dir():
+        return {}
+    w = ChunkWriter(chunk, settings)
+    out = {}
+    for m in done_markers(w.done_dir):
+        try:
+            im = int(m.stem)
+        except ValueError:
+            continue
+        why = w.frame_problem(im)
+        if why is not None:
+            out[im] = why
+    return out
+
+
+#: how a complete file of each format ends (PNG: the IEND chunk; JPEG: the end-of-image marker)
+_TRAILERS = {".png": b"IEND\xaeB`\x82", ".jpg": b"\xff\xd9", ".jpeg": b"\xff\xd9"}
+
+
+def _ends_well(p: Path, size: int) -> bool:
+    """Whether a file of ``size`` bytes ends as its format ends (a truncated PNG or JPEG does not); others:
+    non-empty."""
+    tail = _TRAILERS.get(p.suffix.lower())
+    if tail is None:
+        return size > 0
+    try:
+        with open(p, "rb") as f:
+            f.seek(max(0, size - len(tail)))
+            return f.read() == tail
+    except OSError:
+        return False
 
 
 def _png(path: Path, arr: np.ndarray) -> None:

@@ -4,8 +4,9 @@ interactive 3D view of the baked GLB.
 The page is one file plus the figures it shows (by relative path, inside the run folder), and it works when
 opened by its path (file://), as people open it, as well as served. A file:// page has an opaque origin, so
 the browser refuses module scripts loaded by URL and fetches of other files; hence the 3D viewer (Google's
-``<model-viewer>``, Apache-2.0, three.js inside; ``texpose/report/vendor/``, fetched from npm by ``make``)
-is inlined as a module script and the GLB is embedded as base64, handed to the viewer as a ``data:`` URI.
+``<model-viewer>``, Apache-2.0, three.js inside; ``texpose/report/vendor/``, fetched from npm by ``make``; package
+data of a wheel built after that) is inlined as a module script and the GLB is embedded as base64, handed to the
+viewer as a ``data:`` URI.
 Nothing is loaded from the network, so the folder can be zipped and sent. A page that would exceed
 ``MAX_PAGE_BYTES`` with the GLB embedded keeps only a link to it: opened from disk it shows the static image
 with a one-line hint, served it loads the GLB beside it. Without WebGL (or without the viewer file) the page
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import html
+import importlib.resources
 import json
 import re
 from dataclasses import dataclass, field
@@ -24,7 +26,9 @@ from typing import Any, Sequence
 
 from ..data.io import write_text
 
-VENDOR = Path(__file__).resolve().parent / "vendor"
+# package data (git-ignored: `make` fetches it; a wheel or install made before that has no viewer and its pages show
+# the static image), found through the import system wherever texpose is installed
+VENDOR = importlib.resources.files("texpose.report") / "vendor"
 VIEWER = "model-viewer.min.js"
 # above this the page is slow to open and to send (the GLB grows by 4/3 as base64); the viewer is ~1.1 MB
 MAX_PAGE_BYTES = 20_000_000
@@ -178,7 +182,8 @@ def write_report(out_dir: str | Path, page: Page) -> Path:
             state = "error"
             parts.append(f'<h2>The textured model</h2>{fallback.replace(" hidden", "")}<p id="model-status" '
                          f'class="note">static image shown: the 3D viewer is not installed '
-                         f'({html.escape(str(VENDOR / VIEWER))}; `make` fetches it)</p>')
+                         f'({html.escape(str(VENDOR / VIEWER))}; `make` fetches it into the source tree, and a '
+                         f'wheel built after that carries it)</p>')
     for t in page.tables:
         rows = "".join("<tr>" + "".join(f"<td>{_cell(c)}</td>" for c in r) + "</tr>" for r in t.rows)
         hdr = "".join(f"<th>{html.escape(str(h))}</th>" for h in t.header)

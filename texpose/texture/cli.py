@@ -10,23 +10,16 @@ from __future__ import annotations
 import argparse
 import logging
 from dataclasses import replace
-from pathlib import Path
-
-import numpy as np
 
 from ..config import default_of, hidden_alias
 from .config import FieldConfig, LearnConfig, PretrainConfig, TextureConfig
+from ..config import BF16_CHOICES, add_bf16_option
 
 log = logging.getLogger(__name__)
 
-BF16_CHOICES = {"auto": None, "on": True, "off": False}  # --bf16 -> the configs' bf16 (None: auto)
-
-
 def add_bf16_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--bf16 auto|on|off`` of the texture learner (texpose learn-texture, texpose bake)."""
-    p.add_argument("--bf16", default="auto", choices=list(BF16_CHOICES),
-                   help="bf16 autocast of the texture learner; auto: where bf16 runs natively (a CPU with "
-                   "AVX512-BF16 or AMX, a CUDA GPU with bf16); elsewhere it is emulated and slower than fp32")
+    add_bf16_option(p, "the texture learner", "auto")
 
 
 def add_texture_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup,
@@ -102,7 +95,8 @@ def add_learn_texture_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--poses", required=True, help="initial poses: scene_gt-style JSON or BOP results CSV")
     p.add_argument("--masks", default=None, help="folder of visible masks ({im:06d}_{k:06d}.png or "
                    "{im:06d}.png); default: CAD silhouette at the initial pose")
-    p.add_argument("--images", default=None, help="image ids '3,8,17' or a file of them (default: all with a pose)")
+    p.add_argument("--images", default=None, help="image ids '3,8,17' or @FILE, a file of them (default: all with "
+                                                   "a pose)")
     hidden_alias(p, "--im-ids", "--images")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--pretrained", default=None, help="reuse a pretrain.pt instead of pretraining")
@@ -118,38 +112,18 @@ def add_learn_texture_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run_learn_texture(args: argparse.Namespace) -> int:
+    """``texpose learn-texture``: the inputs and config of the command line through :func:`~texpose.texture.api.
+    learn_texture`, the function the Python API calls ``texpose.learn_texture``."""
     from ..data.io import parse_id_list
-    from ..runinfo import set_threads
-    from .data import TextureDataset, read_initial_poses
-    from .renders import write_comparison_grid
-    from .trainer import TextureTrainer, load_pretrained, pretrain_geometry
+    from . import api
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    set_threads(args.threads)
     if args.no_bf16:
         args.bf16 = "off"
-    cfg = apply_texture_arguments(args, LearnConfig()).with_run(args.device, args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    poses, index = read_initial_poses(args.poses, args.obj_id, args.scene_id)
-    ds = TextureDataset.from_bop(args.dataset, args.scene_id, args.obj_id, poses, split=args.split,
-                                 masks_dir=args.masks, mask_index=index, crop_size=cfg.crop_size,
-                                 im_ids=parse_id_list(args.images), progress=True)
-    if args.masks and args.masks_from_poses:
-        ds.masks_from_poses = True
-    log.info("%d training views of object %d", len(ds), args.obj_id)
-    if args.pretrained:
-        pre = load_pretrained(args.pretrained, args.device)
-    else:
-        pre = pretrain_geometry(ds.mesh, cfg.pretrain, out, resume=not args.no_resume)
-    tr = TextureTrainer(pre, ds, cfg.train, out)
-    tr.train(resume=not args.no_resume)
-    if tr.refiner is not None:
-        from .refined import write_refined_poses
-
-        write_refined_poses(out, tr, args.obj_id)
-    rng = np.random.default_rng(args.seed)
-    pick = sorted(rng.choice(len(ds), min(4, len(ds)), replace=False))
-    write_comparison_grid(out / "comparison_grid.png", tr.field, ds.caster, [ds.views[i] for i in pick])
-    log.info("texture written to %s", out / "texture.pt")
+    inputs = api.LearnTextureInputs(dataset=args.dataset, scene_id=args.scene_id, obj_id=args.obj_id,
+                                    poses=args.poses, out=args.out, split=args.split, masks=args.masks,
+                                    images=parse_id_list(args.images, "--images"), pretrained=args.pretrained,
+                                    masks_from_poses=args.masks_from_poses)
+    api.learn_texture(inputs, apply_texture_arguments(args, LearnConfig()), device=args.device, seed=args.seed,
+                      threads=args.threads, resume=not args.no_resume)
     return 0

@@ -274,8 +274,11 @@ class TextureField(nn.Module):
     def state(self) -> dict:
         """Everything needed to rebuild the field (goes into checkpoints)."""
         return {"field_config": asdict(self.cfg),
-                "frame": {"center_mm": list(self.frame.center_mm), "radius_mm": self.frame.radius_mm,
-                          "half_extent_mm": list(self.frame.half_extent_mm or [self.frame.radius_mm] * 3)},
+                # Python floats (a frame rebuilt from an old checkpoint may hold numpy ones): plain data
+                "frame": {"center_mm": [float(x) for x in self.frame.center_mm],
+                          "radius_mm": float(self.frame.radius_mm),
+                          "half_extent_mm": [float(x) for x in self.frame.half_extent_mm
+                                             or [self.frame.radius_mm] * 3]},
                 "field": self.state_dict()}
 
 
@@ -295,16 +298,16 @@ def build_field(state: dict, device: str | torch.device = "cpu") -> TextureField
 
 
 def load_texture_field(path: str | Path, device: str | torch.device = "cpu") -> TextureField:
-    """Load a trained field (a pretraining or texture checkpoint) in eval mode."""
+    """Load a trained field (a pretraining or texture checkpoint) in eval mode; a missing, damaged or
+    foreign file raises :class:`DataError` naming it (as data only: a file that would run code when
+    unpickled is refused, see :mod:`texpose.checkpoint`)."""
+    from ..checkpoint import load_torch_file
     from ..data.io import DataError
 
     path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: texture checkpoint not found")
-    try:
-        state = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises several types for a corrupt file
-        raise DataError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from None
+    state = load_torch_file(path, "texture checkpoint", device)
+    if not isinstance(state, dict):
+        raise DataError(f"{path}: not a texpose texture checkpoint (no texture-field state in it)")
     try:
         field = build_field(state, device)
     except ValueError as e:

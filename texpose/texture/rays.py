@@ -14,6 +14,7 @@ import torch
 
 from ..geometry.camera import pixel_rays
 from ..geometry.raycast import GBuffer, MeshRaycaster
+from ..runinfo import autocast_ctx, bf16_fast, resolve_bf16  # noqa: F401 (this module's API)
 from .field import TextureField
 from .sampler import SamplerConfig, dense_samples, shell_samples
 from .volume import Composite, composite
@@ -71,30 +72,6 @@ def cast(caster: MeshRaycaster, T_m2c: np.ndarray, cam_K: np.ndarray, height: in
     """Ray cast the CAD at T_m2c and return the rays with their hits and the G-buffer."""
     gb = caster.render(T_m2c, cam_K, height, width, with_color=with_color)
     return rays_from_gbuffer(gb, T_m2c, cam_K), gb
-
-
-def bf16_fast(device: torch.device | str) -> bool:
-    """Whether bf16 matmuls run natively here: a CUDA GPU with bf16, or a CPU with AVX512-BF16
-    or AMX. Elsewhere oneDNN emulates them, and autocast is slower than fp32 (an AVX512 Xeon
-    without either: 2.6x slower per texture-learner step, benchmarks/texture_throughput.py)."""
-    dev = torch.device(device)
-    if dev.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    if dev.type != "cpu":
-        return False
-    return any(getattr(torch.cpu, f, lambda: False)() for f in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
-
-
-def resolve_bf16(flag: bool | None, device: torch.device | str) -> bool:
-    """``None`` (auto): bf16 autocast where :func:`bf16_fast`; True / False as given."""
-    return bf16_fast(device) if flag is None else bool(flag)
-
-
-def autocast_ctx(device: torch.device | str, enabled: bool):
-    """bf16 autocast (CPU with AVX512-BF16 / AMX, CUDA) or nothing."""
-    if not enabled:
-        return contextlib.nullcontext()
-    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
 
 
 @dataclass

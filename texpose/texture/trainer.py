@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..checkpoint import load_torch_file, plain
 from ..data.io import DataError, atomic_path
 from ..geometry.mesh import Mesh
 from ..runinfo import check_device, write_run_info
@@ -83,14 +84,10 @@ def _save(path: Path, obj: dict) -> None:
 
 
 def _load(path: Path, device, what: str) -> dict:
-    """A checkpoint's state dict; a missing, truncated or foreign file raises :class:`DataError` naming it."""
+    """A checkpoint's state dict; a missing, truncated or foreign file (one that would run code when
+    unpickled included, see :mod:`texpose.checkpoint`) raises :class:`DataError` naming it."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: {what} not found")
-    try:
-        st = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises pickle, zip, EOF and runtime errors for a damaged file
-        raise DataError(f"{path}: cannot read the {what} ({type(e).__name__}: {e})") from None
+    st = load_torch_file(path, what, device)  # as data only: a file that would run code is refused
     if not isinstance(st, dict) or "field" not in st:
         raise DataError(f"{path}: not a texpose {what} (no texture-field state in it)")
     return st
@@ -173,7 +170,7 @@ def pretrain_geometry(mesh: Mesh, cfg: PretrainConfig, out_dir: str | Path | Non
         if it % 10 == 0:
             bar.set_postfix({k: f"{hist[k][-1]:.4f}" for k in ("rgb", "mask", "depth")})
     state = {**fld.state(), "opt": opt.state_dict(), "sched": sched.state_dict(), "gen": gen.get_state(),
-             "history": hist, "iteration": cfg.iters, "stage": "pretrain"}
+             "history": plain(hist), "iteration": int(cfg.iters), "stage": "pretrain"}
     if ckpt is not None:
         _save(ckpt, state)
         write_loss_curves(out / "pretrain_losses.png", hist, "geometric pretraining (E_pre)")
@@ -402,17 +399,19 @@ class TextureTrainer:
     def save(self) -> None:
         if self.ckpt_path is None:
             return
-        st = {**self.field.state(), "stage": "texture", "iteration": self.iteration,
+        # plain data beside the tensors (numpy arrays and scalars as lists and Python numbers): it
+        # loads with weights_only=True
+        st = {**self.field.state(), "stage": "texture", "iteration": int(self.iteration),
               "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
               "D": self.D.state_dict() if self.D is not None else None,
               "d_opt": self.d_opt.state_dict() if self.d_opt is not None else None,
-              "rng": self.rng.bit_generator.state, "gen": self.gen.get_state(),
-              "history": self.history, "im_ids": [v.im_id for v in self.ds.views]}
+              "rng": plain(self.rng.bit_generator.state), "gen": self.gen.get_state(),
+              "history": plain(self.history), "im_ids": plain([v.im_id for v in self.ds.views])}
         if self.refiner is not None:
             st.update(refiner=self.refiner.state_dict(), pose_opt=self.pose_opt.state_dict(),
-                      pose_sched=self.pose_sched.state_dict(), active=self.active.copy(),
-                      residual=self.residual.copy(), dropped=dict(self.dropped), guarded=dict(self.guarded),
-                      iou0=dict(self.iou0))
+                      pose_sched=self.pose_sched.state_dict(), active=plain(self.active),
+                      residual=plain(self.residual), dropped=plain(self.dropped), guarded=plain(self.guarded),
+                      iou0=plain(self.iou0))
         _save(self.ckpt_path, st)
 
     def try_resume(self) -> bool:
@@ -448,8 +447,11 @@ class TextureTrainer:
             self.refiner.load_state_dict(st["refiner"])
             self.pose_opt.load_state_dict(st["pose_opt"])
             self.pose_sched.load_state_dict(st["pose_sched"])
-            self.active, self.residual, self.dropped = st["active"], st["residual"], st["dropped"]
-            self.guarded, self.iou0 = dict(st.get("guarded", {})), dict(st.get("iou0", {}))
+            # lists in checkpoints of today, numpy arrays in older ones
+            self.active, self.residual = np.array(st["active"], bool), np.array(st["residual"], np.float64)
+            self.dropped = {int(k): v for k, v in st["dropped"].items()}
+            self.guarded = {int(k): v for k, v in st.get("guarded", {}).items()}
+            self.iou0 = {int(k): float(v) for k, v in st.get("iou0", {}).items()}
             self._rederive_masks()
         self.history, self.iteration = st["history"], st["iteration"]
 

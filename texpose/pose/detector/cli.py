@@ -54,7 +54,7 @@ def add_detector_parsers(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--dataset", required=True)
     d.add_argument("--split", default="test")
     d.add_argument("--scene-id", type=int, action="append", required=True, help="scene id (repeatable)")
-    d.add_argument("--images", help="image ids '3,8,17' or a file; default: every image of the scene")
+    d.add_argument("--images", help="image ids '3,8,17' or @FILE (a file of ids); default: every image of the scene")
     d.add_argument("--out", required=True, help="detections JSON to write")
     d.add_argument("--top-k", type=int, default=default_of(DetectConfig, "top_k"),
                    help="detections kept per object and image")
@@ -81,7 +81,7 @@ def run_train_detector(args) -> int:
     from ...runinfo import set_threads
     from .run import train_detector
 
-    obj_ids = parse_id_list(args.obj_ids)
+    obj_ids = parse_id_list(args.obj_ids, "--obj-ids")
     if not obj_ids:
         raise DataError("--obj-ids is empty")
     set_threads(args.threads)
@@ -99,7 +99,8 @@ def run_train_detector(args) -> int:
                   batch_size=args.batch_size,
                   lr=args.lr, device=args.device, threads=args.threads, seed=args.seed)
     ck = train_detector(cfg, BopDataset(args.dataset).root, args.out, args.train_dataset, args.train_split,
-                        parse_id_list(args.train_scenes), resume=not args.no_resume, progress=not args.quiet)
+                        parse_id_list(args.train_scenes, "--train-scenes"), resume=not args.no_resume,
+                        progress=not args.quiet)
     print(f"wrote {ck}")
     return 0
 
@@ -115,7 +116,7 @@ def run_detect(args) -> int:
     set_threads(args.threads)
     ds = BopDataset(args.dataset)
     det = Detector(args.checkpoint, args.device, DetectConfig(args.min_score, args.top_k, args.nms_iou))
-    im_ids = parse_id_list(args.images)
+    im_ids = parse_id_list(args.images, "--images")
     dets = detect_dataset(det, ds, args.scene_id, args.split, im_ids, progress=not args.quiet)
     path = write_detections(args.out, dets)
     write_run_info(Path(args.out).parent, "detect", vars(args) | {"func": None}, None)

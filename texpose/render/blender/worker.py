@@ -37,8 +37,9 @@ def max_instances(planner) -> dict[int, int]:
     return out
 
 
-def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> int:
-    """Render one shard; returns the number of frames rendered now."""
+def run_shard(job_path: str | Path, shard: int, threads: int | None = None, trust_markers: bool = False) -> int:
+    """Render one shard; returns the number of frames rendered now. A frame is done when its marker exists
+    and its files are as the marker records them (``trust_markers``: the marker alone)."""
     from ..jobfiles import RAY_SCRATCH, make_scratch, remove_stale_scratch
     from ..meshcache import mesh_cache_dir
     from ..plan import Planner
@@ -55,7 +56,7 @@ def run_shard(job_path: str | Path, shard: int, threads: int | None = None) -> i
     if planner.skipped_obj_ids:
         print(f"note: no model for obj_ids {planner.skipped_obj_ids}: their instances are not rendered", flush=True)
     frames = shard_frames(planner.num_frames, job.shards, shard)
-    writer = ChunkWriter(chunk_dir(job, shard), job.render)
+    writer = ChunkWriter(chunk_dir(job, shard), job.render, check_files=not trust_markers)
     todo = []
     for f in frames:
         plan = planner.frame(f)
@@ -131,9 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("job")
     ap.add_argument("shard", type=int)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--trust-markers", action="store_true", help="a done marker alone marks its frame done")
     a = ap.parse_args(argv)
     try:
-        run_shard(a.job, a.shard, a.threads)
+        run_shard(a.job, a.shard, a.threads, a.trust_markers)
     except Exception as e:  # the parent reports it with the log path
         traceback.print_exc()
         print(f"FAILED shard {a.shard}: {type(e).__name__}: {e}", flush=True)
