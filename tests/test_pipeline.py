@@ -616,3 +616,17 @@ def test_stage_0_trains_a_shared_detector_and_every_later_stage_crops_its_boxes(
                  None)
     S.predict(run.cfg, run.ds, "ck.pt", TEST, gt.result, tmp_path / "q")
     assert seen["dets"] is None and "benchmark only" in gt.result["source"]
+
+
+def test_a_configs_devices_are_checked_before_any_work(tmp_path):
+    """`texpose run CONFIG` takes its devices from the file: a missing GPU fails at once, nothing written."""
+    import torch
+
+    from texpose.pipeline import run_selfsup
+    from texpose.runinfo import DeviceError
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(DeviceError, match="cuda"):
+        run_selfsup(config_from_dict(_base(tmp_path, device="cuda")))
+    assert not (tmp_path / "out").exists()

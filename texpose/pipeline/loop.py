@@ -38,7 +38,7 @@ from pathlib import Path
 
 from ..data.bop import BopDataset
 from ..data.io import DataError, read_json
-from ..runinfo import set_threads, write_run_info
+from ..runinfo import check_device, check_render_device, set_threads, write_run_info
 from . import stages as S
 from .cache import StageRunner
 from .config import SelfSupConfig
@@ -48,6 +48,8 @@ from .report import report
 def open_run(cfg: SelfSupConfig) -> S.Run:
     """Resolve the config, check the inputs before any work, and record the run."""
     cfg = cfg.resolved()
+    check_device(cfg.device)  # before hours of work: a config file's devices are not on the command line
+    check_render_device(cfg.render.device, "render.device")
     set_threads(cfg.threads)
     os.environ["OMP_NUM_THREADS"] = str(cfg.threads)  # Blender and OpenCV children inherit it
     out = Path(cfg.out)
