@@ -23,7 +23,7 @@ import pytest
 pytestmark = [pytest.mark.slow, pytest.mark.blender]
 
 REPO = Path(__file__).resolve().parents[1]
-RECIPES = ("black", "plain", "hdri", "images", "room")
+RECIPES = ("black", "plain", "hdri", "images", "room", "physics")
 VIEWER = "texpose/report/vendor/model-viewer.min.js"  # fetched by `make` (git-ignored), as in the Makefile
 # the files beside the package that the build reads (pyproject.toml names README.md as the readme)
 BUILD_INPUTS = ("pyproject.toml", "README.md", "setup.py", "setup.cfg", "MANIFEST.in", "LICENSE")

@@ -22,6 +22,20 @@ def test_scene_job_places_the_objects_in_the_dataset_camera(lmo_root, tmp_path):
     assert job.pose.random.distance_mm == (550.0, 1250.0) and job.num_frames == 2 and job.seed == 3
 
 
+def test_physics_scene_renders_drop_the_objects_together(lmo_root, tmp_path):
+    """recipe physics: the models dropped with primitives onto a room's floor (texpose.render.physics), no
+    floating occluders; objects_per_frame of them a scene, capped by the models shown."""
+    ds = BopDataset(lmo_root)
+    job = scene_render_job(ds, [5, 9], replace(TINY, recipe="physics", occluders=(0, 2)), (550.0, 1250.0), 3,
+                           tmp_path).validate()
+    assert job.pose.kind == "physics" and job.recipe.name == "physics" and job.recipe.params == {}
+    assert job.pose.physics.targets == (2, 2) and job.pose.physics.primitives == (2, 6)
+    assert job.pose.random.distance_mm == (550.0, 1250.0)
+    job = scene_render_job(ds, [5, 9], replace(TINY, recipe="physics", distractors=(1, 3)), (550.0, 1250.0), 3,
+                           tmp_path)
+    assert job.pose.physics.primitives == (1, 3)
+
+
 def test_scene_renders_show_every_model_of_the_dataset_by_default(lmo_root):
     from texpose.data.io import DataError
     from texpose.pose.scenes import scene_objects

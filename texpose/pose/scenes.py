@@ -19,8 +19,8 @@ from pathlib import Path
 
 from ..data.bop import BopDataset
 from ..data.io import DataError
-from ..render.spec import (CameraSpec, CropSpec, JobSpec, MaterialSpec, ObjectSpec, PoseSource, RandomViews,
-                           RecipeSpec, RenderSettings)
+from ..render.spec import (CameraSpec, CropSpec, JobSpec, MaterialSpec, ObjectSpec, PhysicsScenes, PoseSource,
+                           RandomViews, RecipeSpec, RenderSettings)
 from ..runinfo import config_key, key_hash
 
 
@@ -32,7 +32,9 @@ class SceneRenderConfig:
     objects_per_frame: int = 6           # drawn with replacement from ``objects``
     objects: list[int] | None = None     # the models shown; None: every model of the dataset, so that one
                                          # render set serves every object's training (the others are distractors)
-    recipe: str = "hdri"                 # hdri | room | images | plain (texpose/render/blender_scenes/)
+    recipe: str = "hdri"                 # hdri | room | images | plain | physics (texpose/render/blender_scenes/;
+                                         # physics: objects_per_frame of the models dropped together with
+                                         # distractor primitives onto a room's floor, 3 views a scene)
     backgrounds: str | None = None       # photo folder of the images / room recipes
     occluders: tuple[int, int] = (0, 2)  # random primitives per frame in front of the first object
     distractors: tuple[int, int] = (0, 0)  # random object-sized primitives beside / behind the objects
@@ -57,13 +59,21 @@ def scene_render_job(dataset: BopDataset, obj_ids: list[int], cfg: SceneRenderCo
     views = RandomViews(distance_mm=tuple(depth_mm), elevation_deg=tuple(cfg.elevation_deg), inplane_deg=(-45.0, 45.0),
                         max_truncation=cfg.max_truncation, objects_per_frame=cfg.objects_per_frame,
                         scatter_mm=cfg.scatter_mm)
+    pose = PoseSource(kind="random", random=views)
+    if cfg.recipe == "physics":  # BOP's PBR scenes: what rests on the floor, nothing floating
+        n = min(cfg.objects_per_frame, len(obj_ids))
+        phys = PhysicsScenes(views_per_scene=3, targets=(n, n))
+        if cfg.distractors[1] > 0:
+            phys = replace(phys, primitives=tuple(cfg.distractors))
+        pose = PoseSource(kind="physics", random=views, physics=phys)
     return JobSpec(objects=[ObjectSpec(path=str(Path(dataset.model_path(o)).resolve()), obj_id=o, material=MaterialSpec(kind="mesh"))
                             for o in obj_ids],
                    out_dir=str(out_dir), num_frames=cfg.frames, seed=seed, split="train_pbr", shards=cfg.shards,
-                   pose=PoseSource(kind="random", random=views),
+                   pose=pose,
                    camera=CameraSpec(cam_K=cam.K.reshape(-1).tolist(), width=cam.width, height=cam.height),
                    crop=CropSpec(enabled=False),
-                   recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds, params=_recipe_params(cfg)),
+                   recipe=RecipeSpec(name=cfg.recipe, images=cfg.backgrounds,
+                                     params={} if cfg.recipe == "physics" else _recipe_params(cfg)),
                    render=cfg.render)
 
 

@@ -24,7 +24,8 @@ def add_render_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--poses", help="scene_gt.json of the poses to render (re-render mode)")
     p.add_argument("--cameras", help="scene_camera.json with each image's cam_K (re-render mode)")
     p.add_argument("--out", help="output folder (overrides the job's out_dir)")
-    p.add_argument("--recipe", default=None, help="scene recipe: black, plain, hdri, images, room")
+    p.add_argument("--recipe", default=None, help="scene recipe: black, plain, hdri, images, room, physics (the "
+                                                  "last with a job of pose.kind physics)")
     p.add_argument("--images", default=None, help="re-render mode: image ids '3,8,17' or @FILE, a file of them "
                                                    "(default: every image of --poses)")
     p.add_argument("--backgrounds", default=None, help="folder of background photos (recipe images)")

@@ -4,7 +4,9 @@ change an image), as plain data the Blender adapter applies.
 
 World frames: random views put the first target at the world origin with its
 model axes (world up = model +z); ``list``/``match`` poses use the camera frame
-of the source image as the world (up = -y, the image's up).
+of the source image as the world (up = -y, the image's up); ``physics`` scenes
+have their floor at z = 0 (up = +z) and the room centred on the origin, the
+targets where Blender's rigid-body simulation left them (:mod:`texpose.render.physics`).
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from ..geometry.conventions import invert_T, make_T
 from ..geometry.mesh import Mesh
 from ..geometry.rotations import perturb_pose, project_to_so3
 from .meshcache import load_mesh_cached
+from .physics import Settle, settle_scene
 from .recipes import RecipeContext, bundled_hdris, list_images, load_recipe, sample_scene
 from .spec import JobError, JobSpec
 
@@ -88,9 +91,13 @@ def read_poses(path: Path) -> dict[int, list[GTPose]]:
     return out
 
 
+#: the seed stream of the physics scenes' drops: (job.seed, PHYSICS_STREAM, scene index)
+PHYSICS_STREAM = 0x50485953
+
+
 def count_frames(job: JobSpec) -> int:
     """Number of frames of a job, without loading any model."""
-    if job.pose.kind == "random":
+    if job.pose.kind in ("random", "physics"):
         return int(job.num_frames)
     gt_path = job.resolve(job.pose.scene_gt)
     gt = read_poses(gt_path)
@@ -105,8 +112,12 @@ class Planner:
     """Turns a job and a frame index into a :class:`FramePlan` (no Blender)."""
 
     def __init__(self, job: JobSpec, meshes: dict[int, Mesh] | None = None,
-                 mesh_cache: str | Path | None = None):
+                 mesh_cache: str | Path | None = None, settle: Settle | None = None):
+        """``settle``: the rigid-body simulation of ``physics`` scenes (the Blender worker passes
+        :func:`texpose.render.blender.physics.settle`)."""
         self.job = job
+        self.settle = settle
+        self._scenes: dict[int, tuple] = {}  # physics scenes settled so far (the last few)
         self.meshes = meshes if meshes is not None else {}
         self.hulls: dict[int, np.ndarray] = {}
         self.radius: dict[int, tuple[np.ndarray, float]] = {}
@@ -147,13 +158,21 @@ class Planner:
         job = self.job
         rng = frame_rng(job.seed, frame)
         K, W, H = self._camera(rng)
+        settled = None
         if job.pose.kind == "random":
             T_w2c, insts, up = self._random_views(rng, K, W, H)
             im_id = frame
+        elif job.pose.kind == "physics":
+            settled = self.physics_scene(frame // job.pose.physics.views_per_scene)
+            T_w2c, insts, up = self._physics_view(rng, K, W, H, settled)
+            im_id = frame
         else:
             T_w2c, insts, K, up, im_id = self._listed(rng, frame)
-        for inst in insts:
-            self._material(rng, inst)
+        # a physics scene's look (materials, room, lights) is the scene's, the same in all its views
+        srng = rng if settled is None else np.random.default_rng(np.random.SeedSequence(
+            [int(job.seed), PHYSICS_STREAM, frame // job.pose.physics.views_per_scene, 1]))
+        for inst in sorted(insts, key=lambda x: x.obj_index) if settled is not None else insts:
+            self._material(srng, inst)
         if job.crop.enabled:
             K, W, H = self._crop(rng, K, T_w2c, insts)
         T_c2w = invert_T(T_w2c)
@@ -164,10 +183,65 @@ class Planner:
             R, t = inst.T_m2w[:3, :3], inst.T_m2w[:3, 3]
             spheres.append((R @ c + t, r))
             floor = min(floor, float((self.hulls[inst.obj_index] @ R.T + t).dot(up).min()))
-        ctx = RecipeContext(spheres, cam_pos, cam_axis, up, floor - 0.5)
-        scene = sample_scene(self.recipe, job, ctx, rng, self.hdris, self.images)
+        ph = job.pose.physics
+        ctx = RecipeContext(spheres, cam_pos, cam_axis, up, floor - 0.5,
+                            (ph.room_half_mm, ph.room_height_mm) if settled is not None else None)
+        scene = sample_scene(self.recipe, job, ctx, srng, self.hdris, self.images)
         scene["up"] = up.tolist()
+        if settled is not None:  # the simulated primitives are the distractors; the report goes with the frame
+            bodies, poses, report = settled
+            scene["distractors"] = [{"shape": b.shape, "T": T.tolist(),
+                                     "size_mm": b.size_mm, "occluder": False, **b.material}
+                                    for b, T in zip(bodies, poses) if b.obj_index < 0]
+            scene["physics"] = {"scene": frame // ph.views_per_scene, **report.to_dict()}
         return FramePlan(frame, im_id, K, W, H, T_w2c, insts, scene)
+
+    def physics_scene(self, index: int) -> tuple[list, list[np.ndarray], "object"]:
+        """Physics scene ``index``: its bodies (targets and primitives), their settled poses T_m2w and the
+        check's report (:func:`texpose.render.physics.settle_scene`); the same in every shard."""
+        if index not in self._scenes:
+            import trimesh
+
+            meshes = {i: trimesh.Trimesh(m.vertices, m.faces, process=False) for i, m in self.meshes.items()}
+            self._scenes = {k: v for k, v in self._scenes.items() if k >= index - 1}  # frames come in order
+            self._scenes[index] = settle_scene(meshes, self.job.pose.physics,
+                                               [int(self.job.seed), PHYSICS_STREAM, int(index)], self.settle)
+        return self._scenes[index]
+
+    def _physics_view(self, rng, K, W, H, settled):
+        """A camera on a shell around one settled target (``pose.random``: distance, elevation above the
+        floor, azimuth, roll), kept inside the room, the target placed in the image as in random views."""
+        bodies, poses, _ = settled
+        rv, ph = self.job.pose.random, self.job.pose.physics
+        targets = [k for k, b in enumerate(bodies) if b.obj_index >= 0]
+        look = targets[int(rng.integers(len(targets)))]
+        i, T0 = bodies[look].obj_index, poses[look]
+        c_loc, _ = self.radius[i]
+        c0 = T0[:3, :3] @ c_loc + T0[:3, 3]
+        dist = rng.uniform(*rv.distance_mm)
+        el = np.radians(rng.uniform(max(rv.elevation_deg[0], 5.0), max(rv.elevation_deg[1], 5.0)))
+        az = np.radians(rng.uniform(*rv.azimuth_deg))
+        roll = np.radians(rng.uniform(*rv.inplane_deg))
+        d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        # inside the walls and under the ceiling, 50 mm clear of them
+        lim = [(ph.room_half_mm - 50 - np.sign(d[a]) * c0[a]) / abs(d[a]) for a in (0, 1) if abs(d[a]) > 1e-9]
+        if d[2] > 1e-9:
+            lim.append((ph.room_height_mm - 50 - c0[2]) / d[2])
+        dist = min([dist, *lim])
+        eye = c0 + dist * d
+        z = (c0 - eye) / np.linalg.norm(c0 - eye)
+        up = np.array([0.0, 0.0, 1.0])
+        x = np.cross(z, up)
+        x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        y = np.cross(z, x)
+        cr, sr = np.cos(roll), np.sin(roll)
+        R_c2w = np.stack([x, y, z], 1) @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
+        T_w2c = self._shift_into_image(rng, invert_T(make_T(R_c2w, eye)), i, T0, c0, K, W, H)
+        insts = [InstancePlan(b.obj_index, self.job.objects[b.obj_index].obj_id, T)
+                 for b, T in zip(bodies, poses) if b.obj_index >= 0]
+        k0 = targets.index(look)  # the looked-at target first (crop.target 0 follows it)
+        insts.insert(0, insts.pop(k0))
+        return T_w2c, insts, up
 
     def _camera(self, rng) -> tuple[np.ndarray, int, int]:
         c = self.job.camera
@@ -183,6 +257,34 @@ class Planner:
     def _box(self, i: int, T_m2c: np.ndarray, K: np.ndarray) -> np.ndarray:
         uv = project_model(self.hulls[i], T_m2c, K)
         return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+
+    def _shift_into_image(self, rng, T_w2c, i: int, T_m2w, c_world, K, W, H) -> np.ndarray:
+        """T_w2c shifted across the view so that object ``i`` at T_m2w (centre ``c_world``) projects at a
+        random pixel, its box inside the image up to ``pose.random.max_truncation`` of its size."""
+        rv = self.job.pose.random
+        box = self._box(i, T_w2c @ T_m2w, K)
+        bw, bh = box[2] - box[0], box[3] - box[1]
+        tr = rv.max_truncation
+        u_lo, u_hi = -box[0] - tr * bw - 0.5, W - 0.5 - box[2] + tr * bw
+        v_lo, v_hi = -box[1] - tr * bh - 0.5, H - 0.5 - box[3] + tr * bh
+        du = rng.uniform(u_lo, u_hi) if u_hi > u_lo else (u_lo + u_hi) / 2
+        dv = rng.uniform(v_lo, v_hi) if v_hi > v_lo else (v_lo + v_hi) / 2
+        t = T_w2c[:3, 3]
+        zc = (T_w2c[:3, :3] @ c_world + t)[2]
+        shift = np.eye(4)
+        shift[:3, 3] = [du * zc / K[0, 0], dv * zc / K[1, 1], 0.0]
+        T_w2c = shift @ T_w2c
+        for _ in range(4):  # the shift changes the perspective a little: push the box back inside
+            box = self._box(i, T_w2c @ T_m2w, K)
+            over_u = min(0.0, box[0] + tr * bw + 0.5) + max(0.0, box[2] - tr * bw - (W - 0.5))
+            over_v = min(0.0, box[1] + tr * bh + 0.5) + max(0.0, box[3] - tr * bh - (H - 0.5))
+            if abs(over_u) < 1e-3 and abs(over_v) < 1e-3:
+                break
+            zc = (T_w2c[:3, :3] @ c_world + T_w2c[:3, 3])[2]
+            fix = np.eye(4)
+            fix[:3, 3] = [-1.05 * over_u * zc / K[0, 0], -1.05 * over_v * zc / K[1, 1], 0.0]
+            T_w2c = fix @ T_w2c
+        return T_w2c
 
     def _random_views(self, rng, K, W, H):
         rv = self.job.pose.random
@@ -203,30 +305,7 @@ class Planner:
         R_c2w = np.stack([x, y, z], 1)
         cr, sr = np.cos(roll), np.sin(roll)
         R_c2w = R_c2w @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
-        T_w2c = invert_T(make_T(R_c2w, eye))
-        # shift the object in the image: box inside the image up to max_truncation
-        box = self._box(first, T_w2c, K)
-        bw, bh = box[2] - box[0], box[3] - box[1]
-        tr = rv.max_truncation
-        u_lo, u_hi = -box[0] - tr * bw - 0.5, W - 0.5 - box[2] + tr * bw
-        v_lo, v_hi = -box[1] - tr * bh - 0.5, H - 0.5 - box[3] + tr * bh
-        du = rng.uniform(u_lo, u_hi) if u_hi > u_lo else (u_lo + u_hi) / 2
-        dv = rng.uniform(v_lo, v_hi) if v_hi > v_lo else (v_lo + v_hi) / 2
-        t = T_w2c[:3, 3]
-        zc = (T_w2c[:3, :3] @ c0 + t)[2]
-        shift = np.eye(4)
-        shift[:3, 3] = [du * zc / K[0, 0], dv * zc / K[1, 1], 0.0]
-        T_w2c = shift @ T_w2c
-        for _ in range(4):  # the shift changes the perspective a little: push the box back inside
-            box = self._box(first, T_w2c, K)
-            over_u = min(0.0, box[0] + tr * bw + 0.5) + max(0.0, box[2] - tr * bw - (W - 0.5))
-            over_v = min(0.0, box[1] + tr * bh + 0.5) + max(0.0, box[3] - tr * bh - (H - 0.5))
-            if abs(over_u) < 1e-3 and abs(over_v) < 1e-3:
-                break
-            zc = (T_w2c[:3, :3] @ c0 + T_w2c[:3, 3])[2]
-            fix = np.eye(4)
-            fix[:3, 3] = [-1.05 * over_u * zc / K[0, 0], -1.05 * over_v * zc / K[1, 1], 0.0]
-            T_w2c = fix @ T_w2c
+        T_w2c = self._shift_into_image(rng, invert_T(make_T(R_c2w, eye)), first, np.eye(4), c0, K, W, H)
         insts = [InstancePlan(first, self.job.objects[first].obj_id, np.eye(4))]
         placed = [(c0, r0)]
         for _ in range(rv.objects_per_frame - 1):

@@ -22,7 +22,7 @@ from .spec import JobError, JobSpec
 #: the built-in recipes: data files of this package (texpose/render/blender_scenes/, in the wheel too), found
 #: through the import system, so an installed texpose reads its own copy wherever it lies
 SCENES_DIR = importlib.resources.files("texpose.render") / "blender_scenes"
-BUILTIN = ("black", "plain", "hdri", "images", "room")
+BUILTIN = ("black", "plain", "hdri", "images", "room", "physics")
 #: distractors + occluders one frame may hold (the Blender scene's pool of primitives)
 MAX_PRIMITIVES = 16
 #: primitive parameters every recipe has unless its JSON sets them (the room's own are in room.json):
@@ -85,7 +85,9 @@ class RecipeContext:
 
     targets: list of (centre (3,), radius) bounding spheres of the targets;
     cam_pos: camera centre; cam_axis: unit viewing direction; up: unit up vector;
-    floor_h: height (along up) of the lowest target point.
+    floor_h: height (along up) of the lowest target point;
+    room_box: (half side, height) of a room centred on the world origin on the floor z = 0 (the physics
+    scenes' simulated room), or None: the room is sized around the targets and the camera.
     """
 
     targets: list[tuple[np.ndarray, float]]
@@ -93,6 +95,7 @@ class RecipeContext:
     cam_axis: np.ndarray
     up: np.ndarray
     floor_h: float
+    room_box: tuple[float, float] | None = None
 
 
 def _u(rng: np.random.Generator, r) -> float:
@@ -229,14 +232,14 @@ def sample_scene(params: dict, job: JobSpec, ctx: RecipeContext, rng: np.random.
                                    "flip": bool(params.get("flip", True) and rng.random() < 0.5),
                                    "offset": rng.uniform(0, 1, 2).tolist()}
         scene["lights"] += _lights(rng, params, ctx)
-    elif kind == "room":
+    elif kind in ("room", "physics"):
         scene.update(_room(params, ctx, rng, hdris, images))
     else:  # pragma: no cover - load_recipe guards this
         raise JobError(f"recipe kind {kind!r} not implemented")
     # the room places its own (among its distractors); skipped at 0 so old plans keep their draws
-    if kind != "room" and int(params["occluders"][1]) > 0:
+    if kind not in ("room", "physics") and int(params["occluders"][1]) > 0:
         scene["distractors"] += _occluders(rng, params, ctx, list(ctx.targets))
-    if kind != "room" and int(params["distractors"][1]) > 0:
+    if kind not in ("room", "physics") and int(params["distractors"][1]) > 0:
         spheres = list(ctx.targets) + [(np.array(d["T"])[:3, 3], d["size_mm"] * 0.87) for d in scene["distractors"]]
         scene["distractors"] += _scattered(rng, params, ctx, spheres)
     return scene
@@ -281,6 +284,11 @@ def _room(params: dict, ctx: RecipeContext, rng, hdris, images) -> dict:
     floor_h = ctx.floor_h
     cam_h = float(ctx.cam_pos @ up)
     ceil_h = max(cam_h, floor_h + 2 * rad) + _u(rng, params["room_margin_mm"])
+    if ctx.room_box is not None:  # the simulated room: its planes are where the bodies collided with them
+        half, height = ctx.room_box
+        lo1 = lo2 = -half
+        hi1 = hi2 = half
+        floor_h, ceil_h = 0.0, height
     planes = []
     c1, c2 = (lo1 + hi1) / 2, (lo2 + hi2) / 2
     s1, s2, sh = hi1 - lo1, hi2 - lo2, ceil_h - floor_h
@@ -310,6 +318,8 @@ def _room(params: dict, ctx: RecipeContext, rng, hdris, images) -> dict:
     plane("wall_e", hi1 * e1 + c2 * e2 + mid, -e1, e2, (s2, sh))
     plane("wall_w", lo1 * e1 + c2 * e2 + mid, e1, e2, (s2, sh))
 
+    if not params.get("closed", True):  # the floor alone (its draws kept): rays escape to the world's light
+        planes = [p for p in planes if p["name"] == "floor"]
     # distractors on the floor around the target, not intersecting any target or each other
     spheres = [(c, r) for c, r in ctx.targets]
     distractors = []

@@ -21,9 +21,9 @@ import numpy as np
 from ..config import ConfigError, expand_dotted, from_dict, load_mapping
 from ..data.io import DataError
 
-RECIPES = ("black", "plain", "hdri", "images", "room")
+RECIPES = ("black", "plain", "hdri", "images", "room", "physics")
 MATERIALS = ("mesh", "vertex", "texture", "pbr")
-POSE_SOURCES = ("random", "list", "match")
+POSE_SOURCES = ("random", "list", "match", "physics")
 DEVICES = ("cpu", "cuda", "optix")
 #: the largest image side a job may render (width, height, crop size, each times render.supersample): a
 #: larger one does not fit Cycles' and the labels' buffers on any machine (16384^2 RGBA float: 4 GiB a pass)
@@ -108,10 +108,49 @@ class RandomViews:
 
 
 @dataclass
+class PhysicsScenes:
+    """Scenes as BOP's PBR training images are made (BlenderProc): objects dropped with rigid-body physics
+    onto the floor of a closed room, then seen from ``views_per_scene`` cameras (``pose.random``: distance,
+    elevation above the floor, azimuth, roll), each looking at one of the settled targets.
+
+    Per scene: ``targets`` job objects (drawn without repetition) and ``primitives`` distractor primitives
+    (``primitive_size_mm``; unlabelled) start at random rotations over a ``drop_area_mm`` square (half side),
+    ``drop_height_mm`` above the floor, stacked so that their bounding spheres do not overlap. Blender's
+    rigid-body world (Bullet; convex-hull collision shapes, as BlenderProc's default) runs at 24 fps with
+    ``substeps`` per frame until nothing has moved more than ``rest_mm`` / ``rest_deg`` over ``check_frames``
+    frames, or for ``max_frames``. Bodies outside the room are removed; then the settled poses are checked on the
+    meshes themselves: no pair may interpenetrate deeper than ``max_penetration_mm``, and each body must rest on the
+    floor or touch another body (within ``contact_mm``). A scene that fails is simulated again from new drops
+    (up to ``attempts`` times). The room (floor, 4 walls, ceiling: the recipe's materials and lights) is the
+    simulation's: ``room_half_mm`` from the centre to each wall, ``room_height_mm`` high."""
+
+    views_per_scene: int = 10
+    targets: tuple[int, int] = (1, 8)
+    primitives: tuple[int, int] = (2, 6)
+    primitive_size_mm: tuple[float, float] = (30.0, 120.0)
+    drop_area_mm: float = 200.0
+    drop_height_mm: tuple[float, float] = (60.0, 400.0)
+    room_half_mm: float = 1600.0
+    room_height_mm: float = 2000.0
+    substeps: int = 10
+    solver_iterations: int = 20
+    max_frames: int = 240
+    check_frames: int = 24
+    rest_mm: float = 0.5
+    rest_deg: float = 0.5
+    friction: float = 0.6
+    restitution: float = 0.1
+    max_penetration_mm: float = 1.0
+    contact_mm: float = 2.0
+    attempts: int = 3
+
+
+@dataclass
 class PoseSource:
     """Where poses come from.
 
-    kind ``random``: :class:`RandomViews`. ``list``: every image of a BOP scene
+    kind ``random``: :class:`RandomViews`. ``physics``: :class:`PhysicsScenes` (with the ``physics`` recipe;
+    the cameras from ``random``). ``list``: every image of a BOP scene
     (``scene_gt`` + ``scene_camera`` files; ``scene_gt`` may also be a BOP results
     CSV of one scene, e.g. an estimator's predictions; each image's cam_K is used and the
     resolution from ``camera``). ``match``: each frame draws one image of that list
@@ -122,6 +161,7 @@ class PoseSource:
 
     kind: str = "random"
     random: RandomViews = field(default_factory=RandomViews)
+    physics: PhysicsScenes = field(default_factory=PhysicsScenes)
     scene_gt: str | None = None
     scene_camera: str | None = None
     im_ids: list[int] | None = None
@@ -351,6 +391,44 @@ class JobSpec:
         err.at_least("pose.random.objects_per_frame", r.objects_per_frame, 1)
         err.positive("pose.random.spacing", r.spacing)
         err.at_least("pose.random.scatter_mm", r.scatter_mm, 0)
+        self._validate_physics(err)
+
+    def _validate_physics(self, err: "_Errors") -> None:
+        p, ph = self.pose, self.pose.physics
+        base = self.recipe.name
+        if base.endswith(".json"):  # a custom recipe names its base; an unreadable one is reported elsewhere
+            try:
+                import json
+
+                base = json.loads(self.resolve(base).read_text()).get("base", base)
+            except (OSError, ValueError, AttributeError):
+                pass
+        if (p.kind == "physics") != (base == "physics"):
+            err.add(f"pose.kind {p.kind!r} with recipe {self.recipe.name!r}: physics poses need the physics "
+                    f"recipe (its room is the simulation's floor and walls) and the physics recipe needs them")
+        if p.kind != "physics":
+            return
+        err.at_least("pose.physics.views_per_scene", ph.views_per_scene, 1)
+        for name in ("targets", "primitives", "primitive_size_mm", "drop_height_mm"):
+            err.range(f"pose.physics.{name}", getattr(ph, name))
+        if not ph.targets[0] >= 1:
+            err.add(f"pose.physics.targets: at least one target a scene, got {tuple(ph.targets)}")
+        if not (0 <= ph.primitives[0] and ph.primitives[1] <= 16):  # the Blender scene's pool of primitives
+            err.add(f"pose.physics.primitives: must be within 0 .. 16, got {tuple(ph.primitives)}")
+        if not ph.primitive_size_mm[0] > 0 or not ph.drop_height_mm[0] >= 0:
+            err.add("pose.physics.primitive_size_mm must be > 0 and drop_height_mm >= 0")
+        for name in ("drop_area_mm", "room_half_mm", "room_height_mm", "rest_mm", "rest_deg",
+                     "max_penetration_mm", "contact_mm"):
+            err.positive(f"pose.physics.{name}", getattr(ph, name))
+        if ph.room_half_mm <= ph.drop_area_mm:
+            err.add(f"pose.physics.room_half_mm ({ph.room_half_mm}) must exceed drop_area_mm ({ph.drop_area_mm})")
+        for name in ("substeps", "solver_iterations", "max_frames", "check_frames", "attempts"):
+            err.at_least(f"pose.physics.{name}", getattr(ph, name), 1)
+        if not (0 <= ph.friction and 0 <= ph.restitution <= 1):
+            err.add(f"pose.physics: friction >= 0 and restitution in [0, 1], got {ph.friction}, {ph.restitution}")
+        if self.pose.random.distance_mm[1] >= min(ph.room_half_mm, ph.room_height_mm):
+            err.add(f"pose.random.distance_mm: up to {self.pose.random.distance_mm[1]} mm does not fit in the "
+                    f"room (pose.physics.room_half_mm {ph.room_half_mm}, room_height_mm {ph.room_height_mm})")
 
     def _validate_camera(self, err: "_Errors") -> None:
         c = self.camera

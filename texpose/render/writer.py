@@ -122,7 +122,7 @@ class ChunkWriter:
                                 "depth_scale": float(s.depth_scale), "cam_R_w2c": cam_R_w2c,
                                 "cam_t_w2c": cam_t_w2c, "width": plan.width, "height": plan.height},
                 "scene_gt": gt, "scene_gt_info": info,
-                "scene": {k: v for k, v in plan.scene.items() if k in ("recipe", "background", "world", "distractors")},
+                "scene": {k: v for k, v in plan.scene.items() if k in ("recipe", "background", "world", "distractors", "physics")},
                 "files": {rel: (self.dir / rel).stat().st_size for rel in files}}  # what a resume checks
         write_json(self.marker(im), rec, indent=None)  # last: marks the frame complete
 

@@ -24,7 +24,7 @@ def add_detector_parsers(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scene-frames", type=int, default=DetectorTrainConfig().scenes.frames,
                    help="Blender scene frames to render (or reuse); 0 with --train-dataset for none")
     t.add_argument("--objects-per-frame", type=int, default=DetectorTrainConfig().scenes.objects_per_frame)
-    t.add_argument("--scene-recipe", default=DetectorTrainConfig().scenes.recipe, help="hdri | room | images | plain")
+    t.add_argument("--scene-recipe", default=DetectorTrainConfig().scenes.recipe, help="hdri | room | images | plain | physics")
     sc = DetectorTrainConfig().scenes
     t.add_argument("--distractors", default=f"{sc.distractors[0]},{sc.distractors[1]}", metavar="MIN,MAX",
                    help="object-sized random primitives per scene frame beside / behind the objects")

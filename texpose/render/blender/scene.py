@@ -81,22 +81,10 @@ def image_from_array(name: str, img: np.ndarray) -> bpy.types.Image:
 
 
 def _primitive(shape: str):
-    """Unit-size (1 m across) primitive as (V, F) via trimesh."""
-    import trimesh
+    """Unit-size (1 m across) primitive as (V, F, vertex normals): the physics scenes' own meshes."""
+    from ..physics import primitive_trimesh
 
-    if shape == "cube":
-        m = trimesh.creation.box((1, 1, 1))
-    elif shape == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
-    elif shape == "cylinder":
-        m = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=24)
-    elif shape == "cone":
-        m = trimesh.creation.cone(radius=0.5, height=1.0, sections=24)
-        m.apply_translation((0, 0, -0.5))
-    elif shape == "torus":
-        m = trimesh.creation.torus(major_radius=0.35, minor_radius=0.15)
-    else:
-        raise ValueError(f"unknown distractor shape {shape!r}")
+    m = primitive_trimesh(shape)
     return np.asarray(m.vertices), np.asarray(m.faces), np.asarray(m.vertex_normals)
 
 
@@ -191,8 +179,12 @@ class BlenderScene:
 
     # -------------------------------------------------------------- building
     def _needs_room(self) -> bool:
+        """The recipe (or a custom recipe's base) builds a room: ``room``, ``physics``."""
+        from ..recipes import load_recipe
+
         name = self.job.recipe.name
-        return name == "room" or (name.endswith(".json") and "room" in Path(name).read_text())
+        base = load_recipe(str(self.job.resolve(name)) if name.endswith(".json") else name)["name"]
+        return base in ("room", "physics")
 
     def _device(self, device: str) -> None:
         if device == "cpu":
@@ -487,6 +479,14 @@ class BlenderScene:
 
     def render(self, plan: FramePlan) -> tuple[RenderPasses, float]:
         """Apply the plan, render, read the passes. Returns (passes, seconds)."""
+        ph = plan.scene.get("physics")
+        if ph is not None and self.job.render.persistent_data:
+            # a new physics scene moves every body at once, and Cycles' persistent data then refits its BVH: the
+            # frame's noise would depend on the scenes this worker rendered before (another shard's differs). A
+            # scene's first view is built afresh; its other views only move the camera and reuse it
+            new = ph["scene"] != getattr(self, "_physics_scene", None)
+            self.sc.render.use_persistent_data = not new
+            self._physics_scene = ph["scene"]
         self.apply(plan)
         path = self.tmp / f"frame_{plan.im_id:06d}.exr"
         self.sc.render.filepath = str(path)

@@ -29,6 +29,8 @@ def max_instances(planner) -> dict[int, int]:
     job = planner.job
     if job.pose.kind == "random":
         return {i: job.pose.random.objects_per_frame for i in range(len(job.objects))}
+    if job.pose.kind == "physics":  # each object at most once a scene; every shard builds the same pool
+        return {i: 1 for i in range(len(job.objects))}
     out: dict[int, int] = {}
     for im in planner.source_ids:
         c = Counter(planner.index_of[g.obj_id] for g in planner.source_gt[im] if g.obj_id in planner.index_of)
@@ -52,7 +54,10 @@ def run_shard(job_path: str | Path, shard: int, threads: int | None = None, trus
     remove_stale_scratch()
     remove_stale_scratch(Path(tempfile.gettempdir()), RAY_SCRATCH)
     job = load_job(job_path)
-    planner = Planner(job, mesh_cache=mesh_cache_dir(job))
+    settle = None
+    if job.pose.kind == "physics":
+        from .physics import settle
+    planner = Planner(job, mesh_cache=mesh_cache_dir(job), settle=settle)
     if planner.skipped_obj_ids:
         print(f"note: no model for obj_ids {planner.skipped_obj_ids}: their instances are not rendered", flush=True)
     frames = shard_frames(planner.num_frames, job.shards, shard)
