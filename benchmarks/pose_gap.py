@@ -54,19 +54,22 @@ def visible_mask(ds, scene, im: int, k: int, hw: tuple[int, int], cache: dict) -
     return cache[im][k]
 
 
-def instance_crops(ds, scene, obj, caster, S: int, pad_scale: float, max_n: int | None, seed: int = 0):
-    """Banks (rgb, fg, K_crop, T_m2c) of the four inputs and the instances' visible fractions."""
+def instance_crops(ds, scene, obj, caster, S: int, pad_scale: float, max_n: int | None, seed: int = 0,
+                   box=None, emission: tuple[float, float] = (0.0, 0.0)):
+    """Banks (rgb, fg, K_crop, T_m2c) of the four inputs and the instances' visible fractions. ``caster`` draws the
+    ray-cast object (the CAD model, or a textured model of the same shape); ``box`` is the CAD model's NOCS box
+    (default: the caster's bounds); ``emission`` the share of its colour shown unlit (SynthConfig.emission)."""
     from texpose.pose.bank import CropBank
     from texpose.pose.crops import input_and_output_crops, jitter_bbox
     from texpose.pose.synth import SynthConfig, render_crop
 
-    synth = SynthConfig(p_occluder=0.0)
+    synth = SynthConfig(p_occluder=0.0, emission=emission)
     rng = np.random.default_rng(seed)
     recs = {k: [] for k in ("image", "reshaded", "ray-cast", "unoccluded")}
     visib, ids = [], []
     from texpose.pose.crops import NocsBox
 
-    box = NocsBox.from_bounds(caster.mesh.bbox_min, caster.mesh.bbox_max)
+    box = NocsBox.from_bounds(caster.mesh.bbox_min, caster.mesh.bbox_max) if box is None else box
     cache: dict = {}
     for im in sorted(scene.gt):
         gts, infos = scene.gt[im], scene.gt_info.get(im, [])
@@ -150,8 +153,16 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="test")
     ap.add_argument("--obj-id", type=int, default=9)
     ap.add_argument("--max", type=int, default=None, help="at most this many instances")
+    ap.add_argument("--textured-model", default=None,
+                    help="draw the ray-cast inputs with this textured model of the object (e.g. a loop's baked PLY) "
+                         "instead of the CAD colours: how far the learned look is from the photos, for the network")
+    ap.add_argument("--emission", default="0,0", help="LO,HI: share of the colour shown unlit (a learned texture "
+                                                       "holds the photos' light; 1,1 shows it as learned)")
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_pose_gap"))
     args = ap.parse_args(argv)
+    emission = tuple(float(x) for x in args.emission.split(","))
+    if len(emission) != 2 or not 0 <= emission[0] <= emission[1] <= 1:
+        raise SystemExit(f"--emission {args.emission}: want LO,HI with 0 <= LO <= HI <= 1")
 
     from benchmarks.pose import sim_eval
     from texpose.data.bop import BopDataset
@@ -169,7 +180,21 @@ def main(argv=None) -> int:
         pts = pts[np.random.default_rng(0).choice(len(pts), 3000, replace=False)]
     obj = pred.objects[args.obj_id]
     cfg = pred.model.cfg
-    banks, visib, ids = instance_crops(ds, scene, objs[0], casters[0], cfg.input_size, cfg.pad_scale, args.max)
+    caster = casters[0]
+    if args.textured_model:
+        from texpose.geometry.mesh import MeshError, load_mesh
+        from texpose.geometry.raycast import MeshRaycaster
+
+        try:
+            tex = load_mesh(Path(args.textured_model))
+        except MeshError as e:
+            raise SystemExit(str(e))
+        gap = max(np.abs(tex.bbox_min - caster.mesh.bbox_min).max(), np.abs(tex.bbox_max - caster.mesh.bbox_max).max())
+        if gap > 1.0:
+            raise SystemExit(f"{args.textured_model}: bounds differ from object {args.obj_id}'s model by {gap:.1f} mm")
+        caster = MeshRaycaster(tex)
+    banks, visib, ids = instance_crops(ds, scene, objs[0], caster, cfg.input_size, cfg.pad_scale, args.max,
+                                       box=objs[0].nocs, emission=emission)
     res = {}
     for name, bank in banks.items():
         r = sim_eval(pred.model, bank, obj, pts, pred.mode, casters[0], pred.index[args.obj_id], per_crop=True)
@@ -200,6 +225,7 @@ def main(argv=None) -> int:
     (out / "gap.json").write_text(json.dumps({"checkpoint": str(Path(args.checkpoint).resolve()),
                                               "dataset": str(Path(args.dataset).resolve()),
                                               "scene_id": args.scene_id, "obj_id": args.obj_id, "table": table,
+                                              "textured_model": args.textured_model, "emission": list(emission),
                                               "instances": [list(i) for i in ids], "visib_fract": visib.tolist(),
                                               "re_deg": {k: v["re_deg"] for k, v in res.items()}}, indent=1))
     figure(banks, visib, res, out / "gap.png")
