@@ -86,7 +86,9 @@ class PredictConfig:
     detect: DetectConfig = field(default_factory=DetectConfig)  # peaks, NMS, top-k of the detector
     # (2) only: a wide-reach render-and-compare search of each training photo's predicted pose, CAD colours
     # against the photo inside the predicted mask (texpose.pose.search). Off by default: it needs CAD colours
-    # with a pattern (the selfsup demo's: labels 17.4 -> 6.3 deg median rotation error at seed 0, 17.2 -> 7.9 at 1)
+    # with a pattern (the selfsup demo's: labels 17.4 -> 6.3 deg median rotation error at seed 0, 17.2 -> 7.9 at 1);
+    # on LM-O's photos it doubled the labels' translation error (duck 17.3 -> 38.8 mm, can 84.9 -> 101.6, ape
+    # 28.4 -> 54.4) and worsened the can's rotation (39.2 -> 63.8 deg; docs/experiments.md, 2026-12-25)
     search: PoseSearchConfig = field(default_factory=PoseSearchConfig)
 
 
