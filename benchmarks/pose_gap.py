@@ -182,16 +182,15 @@ def main(argv=None) -> int:
     cfg = pred.model.cfg
     caster = casters[0]
     if args.textured_model:
-        from texpose.geometry.mesh import MeshError, load_mesh
+        from texpose.data.io import DataError
+        from texpose.geometry.mesh import MeshError
         from texpose.geometry.raycast import MeshRaycaster
+        from texpose.pose.run import load_textured_model
 
-        try:
-            tex = load_mesh(Path(args.textured_model))
-        except MeshError as e:
+        try:  # the training's own check: coloured, the CAD model's shape
+            tex = load_textured_model(Path(args.textured_model), caster.mesh, args.obj_id, ds.model_path(args.obj_id))
+        except (DataError, MeshError) as e:
             raise SystemExit(str(e))
-        gap = max(np.abs(tex.bbox_min - caster.mesh.bbox_min).max(), np.abs(tex.bbox_max - caster.mesh.bbox_max).max())
-        if gap > 1.0:
-            raise SystemExit(f"{args.textured_model}: bounds differ from object {args.obj_id}'s model by {gap:.1f} mm")
         caster = MeshRaycaster(tex)
     banks, visib, ids = instance_crops(ds, scene, objs[0], caster, cfg.input_size, cfg.pad_scale, args.max,
                                        box=objs[0].nocs, emission=emission)

@@ -68,7 +68,8 @@ def test_a_textured_model_draws_the_ray_cast_inputs(load_script, tiny_bop, train
     cad, _, _ = gap.instance_crops(ds, scene, objs[0], casters[0], 32, 1.5, 4)
     np.testing.assert_array_equal(cad["unoccluded"].T_m2c, alone.T_m2c)
     big = tmp_path / "big.ply"
-    trimesh.Trimesh(tm.vertices * 1.1, tm.faces, process=False).export(big)
+    trimesh.Trimesh(tm.vertices * 1.1, tm.faces, process=False,
+                    vertex_colors=np.tile(np.array([200, 0, 0, 255], np.uint8), (len(tm.vertices), 1))).export(big)
     with pytest.raises(SystemExit, match="bounds differ"):
         gap.main(base + ["--textured-model", str(big), "--out", str(tmp_path / "big")])
     with pytest.raises(SystemExit, match="--emission"):

@@ -68,19 +68,23 @@ def mesh_digest(mesh) -> str:
 def load_textured(cfg: PoseTrainConfig, dataset: BopDataset, cad_meshes: list) -> list:
     """The meshes of ``cfg.textured_models`` (one per object), checked: coloured, and the dataset model's shape
     (bounds within 1 mm: the xyz labels and the estimator's NOCS box are the CAD model's)."""
+    return [load_textured_model(path, cad, oid, dataset.model_path(oid))
+            for oid, path, cad in zip(cfg.obj_ids, cfg.textured_models, cad_meshes)]
+
+
+def load_textured_model(path, cad, obj_id: int, cad_path):
+    """One textured model of object ``obj_id``, checked against its CAD mesh ``cad`` (read from ``cad_path``):
+    coloured, and the same shape (bounds within 1 mm). A :class:`DataError` (or MeshError) names the file."""
     from ..geometry.mesh import load_mesh
 
-    out = []
-    for oid, path, cad in zip(cfg.obj_ids, cfg.textured_models, cad_meshes):
-        m = load_mesh(path)  # a MeshError names the file
-        if m.vertex_colors is None and (m.uv is None or m.texture is None):
-            raise DataError(f"{path}: textured model of object {oid} has neither vertex colours nor a UV texture")
-        gap = max(np.abs(m.bbox_min - cad.bbox_min).max(), np.abs(m.bbox_max - cad.bbox_max).max())
-        if gap > 1.0:
-            raise DataError(f"{path}: its bounds differ from {dataset.model_path(oid)}'s by {gap:.1f} mm: not a "
-                            f"texture of object {oid}'s model (both in mm, BOP model frame)")
-        out.append(m)
-    return out
+    m = load_mesh(path)  # a MeshError names the file
+    if m.vertex_colors is None and (m.uv is None or m.texture is None):
+        raise DataError(f"{path}: textured model of object {obj_id} has neither vertex colours nor a UV texture")
+    gap = max(np.abs(m.bbox_min - cad.bbox_min).max(), np.abs(m.bbox_max - cad.bbox_max).max())
+    if gap > 1.0:
+        raise DataError(f"{path}: its bounds differ from {cad_path}'s by {gap:.1f} mm: not a "
+                        f"texture of object {obj_id}'s model (both in mm, BOP model frame)")
+    return m
 
 
 def textured_bank(cfg: PoseTrainConfig, dataset: BopDataset, objs: list, cad_meshes: list, synth: SynthConfig,

@@ -61,6 +61,16 @@ class FramePlan:
         return self.T_w2c @ self.instances[k].T_m2w
 
 
+def _look(z: np.ndarray, up: np.ndarray, roll: float) -> np.ndarray:
+    """(3, 3) R_c2w of an OpenCV camera looking along unit ``z``, image up towards ``up``, rolled by ``roll``
+    (rad) about its axis."""
+    x = np.cross(z, up)
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(z, x)
+    cr, sr = np.cos(roll), np.sin(roll)
+    return np.stack([x, y, z], 1) @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
+
+
 def frame_rng(seed: int, frame: int) -> np.random.Generator:
     """Independent generator of one frame."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(frame)]))
@@ -200,9 +210,7 @@ class Planner:
         """Physics scene ``index``: its bodies (targets and primitives), their settled poses T_m2w and the
         check's report (:func:`texpose.render.physics.settle_scene`); the same in every shard."""
         if index not in self._scenes:
-            import trimesh
-
-            meshes = {i: trimesh.Trimesh(m.vertices, m.faces, process=False) for i, m in self.meshes.items()}
+            meshes = {i: m.trimesh for i, m in self.meshes.items()}  # cached views: hulls computed once a job
             self._scenes = {k: v for k, v in self._scenes.items() if k >= index - 1}  # frames come in order
             self._scenes[index] = settle_scene(meshes, self.job.pose.physics,
                                                [int(self.job.seed), PHYSICS_STREAM, int(index)], self.settle)
@@ -229,13 +237,8 @@ class Planner:
             lim.append((ph.room_height_mm - 50 - c0[2]) / d[2])
         dist = min([dist, *lim])
         eye = c0 + dist * d
-        z = (c0 - eye) / np.linalg.norm(c0 - eye)
         up = np.array([0.0, 0.0, 1.0])
-        x = np.cross(z, up)
-        x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        y = np.cross(z, x)
-        cr, sr = np.cos(roll), np.sin(roll)
-        R_c2w = np.stack([x, y, z], 1) @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
+        R_c2w = _look((c0 - eye) / np.linalg.norm(c0 - eye), up, roll)
         T_w2c = self._shift_into_image(rng, invert_T(make_T(R_c2w, eye)), i, T0, c0, K, W, H)
         insts = [InstancePlan(b.obj_index, self.job.objects[b.obj_index].obj_id, T)
                  for b, T in zip(bodies, poses) if b.obj_index >= 0]
@@ -297,14 +300,8 @@ class Planner:
         roll = np.radians(rng.uniform(*rv.inplane_deg))
         # camera centre on a shell around the model's box centre; look at it, world up = +z
         eye = c0 + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        z = (c0 - eye) / dist
         up = np.array([0.0, 0.0, 1.0])
-        x = np.cross(z, up)
-        x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        y = np.cross(z, x)
-        R_c2w = np.stack([x, y, z], 1)
-        cr, sr = np.cos(roll), np.sin(roll)
-        R_c2w = R_c2w @ np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
+        R_c2w = _look((c0 - eye) / dist, up, roll)
         T_w2c = self._shift_into_image(rng, invert_T(make_T(R_c2w, eye)), first, np.eye(4), c0, K, W, H)
         insts = [InstancePlan(first, self.job.objects[first].obj_id, np.eye(4))]
         placed = [(c0, r0)]

@@ -395,14 +395,7 @@ class JobSpec:
 
     def _validate_physics(self, err: "_Errors") -> None:
         p, ph = self.pose, self.pose.physics
-        base = self.recipe.name
-        if base.endswith(".json"):  # a custom recipe names its base; an unreadable one is reported elsewhere
-            try:
-                import json
-
-                base = json.loads(self.resolve(base).read_text()).get("base", base)
-            except (OSError, ValueError, AttributeError):
-                pass
+        base = recipe_base(self)
         if (p.kind == "physics") != (base == "physics"):
             err.add(f"pose.kind {p.kind!r} with recipe {self.recipe.name!r}: physics poses need the physics "
                     f"recipe (its room is the simulation's floor and walls) and the physics recipe needs them")
@@ -497,6 +490,20 @@ class JobSpec:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         return d
+
+
+def recipe_base(job: JobSpec) -> str:
+    """The built-in recipe a job's recipe is: its name, or for a custom .json the ``base`` it names (the name
+    itself when the file cannot be read: the job's validation and the recipe loader report that)."""
+    import json
+
+    name = job.recipe.name
+    if not name.endswith(".json"):
+        return name
+    try:
+        return str(json.loads(job.resolve(name).read_text()).get("base", name))
+    except (OSError, ValueError, AttributeError):
+        return name
 
 
 class _Errors:

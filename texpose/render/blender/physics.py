@@ -15,6 +15,7 @@ import numpy as np
 
 from ..physics import Body
 from ..spec import PhysicsScenes
+from .scene import mesh_from_arrays
 
 MM = 1e-3
 FPS = 24
@@ -25,18 +26,11 @@ LINEAR_DAMPING, ANGULAR_DAMPING = 0.1, 0.5  # Blender's defaults are 0.04 / 0.1
 WALL_M = 0.2  # thickness of the floor and wall boxes
 
 
-def _mesh(name: str, V: np.ndarray, F: np.ndarray | None = None) -> bpy.types.Mesh:
-    me = bpy.data.meshes.new(name)
-    me.from_pydata(np.asarray(V, float).tolist(), [], [] if F is None else np.asarray(F).tolist())
-    me.update()
-    return me
-
-
 def _box(sc, vl, name: str, centre, size) -> bpy.types.Object:
     import trimesh
 
     m = trimesh.creation.box(np.asarray(size, float))
-    ob = bpy.data.objects.new(name, _mesh(name, m.vertices, m.faces))
+    ob = bpy.data.objects.new(name, mesh_from_arrays(name, m.vertices, m.faces))
     sc.collection.objects.link(ob)
     ob.matrix_world = mathutils.Matrix.Translation(tuple(float(c) for c in centre))
     _rigid(sc, vl, ob, "PASSIVE", "BOX")
@@ -77,7 +71,9 @@ def settle(bodies: list[Body], spec: PhysicsScenes) -> tuple[list[np.ndarray], i
             _box(sc, vl, f"phys_wall{k}", (cx, cy, H / 2), (sx, sy, H))
         obs = []
         for k, b in enumerate(bodies):
-            ob = bpy.data.objects.new(f"phys_body{k}", _mesh(f"phys_body{k}", b.hull * MM))
+            # the hull's vertices alone: Bullet builds the convex-hull shape from them
+            ob = bpy.data.objects.new(f"phys_body{k}", mesh_from_arrays(f"phys_body{k}", b.hull * MM,
+                                                                        np.zeros((0, 3), np.int32)))
             sc.collection.objects.link(ob)
             M = np.array(b.T_m2w, float).copy()
             M[:3, 3] *= MM

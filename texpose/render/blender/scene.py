@@ -175,16 +175,15 @@ class BlenderScene:
         self.sun.hide_render = True
         self.planes = {n: self._make_plane(n) for n in ROOM_PLANES} if self._needs_room() else {}
         self.distractors: list = []  # made on the first frame that has distractors or occluders
+        self._physics_scene = None  # the physics scene of the last frame rendered (render())
         self._images: dict[str, bpy.types.Image] = {}
 
     # -------------------------------------------------------------- building
     def _needs_room(self) -> bool:
         """The recipe (or a custom recipe's base) builds a room: ``room``, ``physics``."""
-        from ..recipes import load_recipe
+        from ..spec import recipe_base
 
-        name = self.job.recipe.name
-        base = load_recipe(str(self.job.resolve(name)) if name.endswith(".json") else name)["name"]
-        return base in ("room", "physics")
+        return recipe_base(self.job) in ("room", "physics")
 
     def _device(self, device: str) -> None:
         if device == "cpu":
@@ -484,7 +483,7 @@ class BlenderScene:
             # a new physics scene moves every body at once, and Cycles' persistent data then refits its BVH: the
             # frame's noise would depend on the scenes this worker rendered before (another shard's differs). A
             # scene's first view is built afresh; its other views only move the camera and reuse it
-            new = ph["scene"] != getattr(self, "_physics_scene", None)
+            new = ph["scene"] != self._physics_scene
             self.sc.render.use_persistent_data = not new
             self._physics_scene = ph["scene"]
         self.apply(plan)
